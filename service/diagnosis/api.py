@@ -35,6 +35,8 @@ PRACTICAL_FRACTION = 0.02
 UNEXPLAINED_NOISE_FACTOR = 1.5
 UNEXPLAINED_FRACTION = 0.01
 PLOT_POINTS = 20_000
+#: Effects whose parameters are physically non-negative (friction levels, play, hysteresis, stiffness).
+NONNEG_PARAMS = ("coulomb", "viscous", "stribeck", "load_friction", "backlash", "elasticity")
 
 
 @dataclass
@@ -258,6 +260,8 @@ def _describe(t: Term, sel: Selection, prep: Prepared) -> dict[str, Any]:
         fixed = _fixed_by(t, p["key"])
         if fixed:
             p["identified"], p["note"] = False, fixed
+        if t.cand.name in NONNEG_PARAMS and p["value"] < 0 and not p["key"].startswith(("vs_", "x0_")):
+            p["identified"], p["note"] = False, "negative: not physical (the twin uses 0 where it must)"
     if t.cand.name == "drift" and not next((p["identified"] for p in params if p["key"] == "T"), False):
         for p in params:
             if p["key"].startswith("j"):

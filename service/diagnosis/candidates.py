@@ -154,6 +154,9 @@ class Candidate:
     unidentified: tuple[str, ...] = ()
     #: The text spec of a fit when `to_effect` gives no effect (candidates the twin adds directly).
     spec: Callable[[np.ndarray, Any], str] | None = None
+    #: Grid candidates: the columns at joint j (channel unit, fit rows) for arbitrary grid values [V] -> [V, R, k]
+    #: (scalar grids: j is ignored, [V, R]); used to refine the grid value between grid points.
+    fine: Callable[[int, np.ndarray], np.ndarray] | None = None
     notes: list[str] = field(default_factory=list)
     #: Names of candidates this one cannot be told apart from on this recording (same columns).
     equivalent: list[str] = field(default_factory=list)
@@ -468,9 +471,15 @@ def _stribeck(ctx: Context, pool: Pool, eff: np.ndarray, vmax: np.ndarray) -> Ca
                         f"vs_j{k + 1}": float(vs[k])}
         return out
 
+    f = ctx.prep.factor
+
+    def fine(j: int, values: np.ndarray) -> np.ndarray:
+        e = np.exp(-((np.abs(ctx.qd[:, j])[None, :] / np.asarray(values)[:, None]) ** 2)) * s[:, j]
+        return np.stack([np.broadcast_to(s[:, j], e.shape), e], axis=2) / f[j]
+
     return Candidate("stribeck", _jkeys("fc_", n) + _jkeys("dfs_", n),
                      np.concatenate([0.03 * eff, 0.015 * eff]), cols, effect, params, grid=("joint", grid),
-                     grid_label="vs")
+                     grid_label="vs", fine=fine)
 
 
 def _backlash(ctx: Context, pool: Pool, eff: np.ndarray) -> Candidate:
@@ -516,9 +525,18 @@ def _backlash(ctx: Context, pool: Pool, eff: np.ndarray) -> Candidate:
             out[rows] = -(qe - play_operator(qe, np.maximum(hw, 1e-12)))
         return out
 
+    f = prep.factor
+
+    def fine(j: int, values: np.ndarray) -> np.ndarray:
+        uu = np.zeros((len(values), prep.n))
+        for rows in prep.episode_slices():
+            uu[:, rows] = dahl_shapes(prep.q[rows][:, [j]], np.asarray(values))[:, :, 0]
+        play = np.broadcast_to(-D[:, j, j] * lead[r, j], (len(values), len(r)))
+        return np.stack([uu[:, r], play], axis=2) / f[j]
+
     return Candidate("backlash", _jkeys("torque_", n) + _jkeys("half_width_", n),
                      np.concatenate([0.01 * eff, np.full(n, 0.75 * ARCMIN)]), cols, effect, params,
-                     grid=("joint", grid), grid_label="x0", q_shift=shift,
+                     grid=("joint", grid), grid_label="x0", q_shift=shift, fine=fine,
                      notes=["play: linearised lead of the motor over the link (its torque effect is dtau/dq·b/2, "
                             "often below the sensor floor); hysteresis: Dahl torque, presliding x0 on a grid"])
 
@@ -689,4 +707,5 @@ def _drift(ctx: Context, pool: Pool, rng_chan: np.ndarray) -> Candidate:
     notes = [f"the recording spans {span:.0f} s: for T well above it only the curve over the recording is "
              "identified (end_j: the offset reached at its end; A/T the initial slope), not A and T apart"]
     return Candidate("drift", _jkeys("", n), 0.001 * rng_chan, lambda ch: ids[int(ch)], effect, params,
-                     grid=("scalar", grid), grid_label="T", notes=notes)
+                     grid=("scalar", grid), grid_label="T", notes=notes,
+                     fine=lambda j, values: 1.0 - np.exp(-t[None, :] / np.asarray(values)[:, None]))

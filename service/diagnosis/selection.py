@@ -519,6 +519,7 @@ class Selector:
         pred = self._backward(terms, pred, dropped)
         pred = self._simplify(terms, pred, dropped)
         pred = self._prune(terms, pred, dropped)
+        pred = self._polish(terms, pred)
         r = prep.measured - pred
         w = weights_for(r[rows], self.fit_rows, self.floor)
         boot, post = self._bootstrap(terms, r, w)
@@ -727,6 +728,54 @@ class Selector:
         terms[:] = [t for t in terms if t.mask.any()]
         return self.refine(terms, w) if changed and terms else (pred if not changed else prep.nominal.copy())
 
+    def _polish(self, terms: list[Term], pred: np.ndarray, points: int = 9) -> np.ndarray:
+        """Refine grid parameters (Stribeck velocity, Dahl presliding distance, drift time constant) between points.
+
+        9 log-spaced values over the neighbouring grid interval, each fitted by least squares to what the term
+        explains at that joint; parabolic vertex, and std from the curvature of the weighted SSE (inflated for the
+        residual's lag-1 correlation).
+        """
+        prep = self.prep
+        rows = prep.rows
+        r = (prep.measured - pred)[rows]
+        w = weights_for(r, self.fit_rows, self.floor)
+        fit = self.fit_rows
+        changed = False
+        for t in terms:
+            c = t.cand
+            if c.fine is None or c.grid is None:
+                continue
+            kind, vals = c.grid
+            joints = sorted(t.joints()) if c.coef_joint is not None else []
+            rho = _lag1(r[fit])
+            inflate = np.sqrt((1 + rho) / np.maximum(1 - rho, 1e-3))  # effective sample size of a correlated residual
+            if kind == "joint":
+                gv, gs = np.array(t.gridvals, float), np.array(t.grid_std, float)
+                for j in joints:
+                    on = np.flatnonzero(c.coef_joint == j)
+                    coef = np.where(t.mask[on], t.theta[on], 0.0)
+                    # What the term explains at joint j, with its current (continuous) grid value.
+                    target = r[:, j] + c.fine(j, np.array([gv[j]]))[0] @ coef
+                    gi = int(np.asarray(t.choice)[j])
+                    fine = np.geomspace(vals[j][max(gi - 1, 0)], vals[j][min(gi + 1, vals.shape[1] - 1)], points)
+                    cols = c.fine(j, fine)
+                    sse = np.array([_ls_sse(cols[v][fit], target[fit]) * w[j] for v in range(points)])
+                    gv[j], gs[j] = _parabola(fine, sse, int(np.argmin(sse)))
+                    gs[j] *= inflate[j]
+                t.gridvals, t.grid_std = gv, gs
+            else:
+                gi = int(t.choice)
+                basis_now = c.fine(0, np.array([float(t.gridvals)]))[0]
+                target = r + basis_now[:, None] * np.where(t.mask, t.theta, 0.0)[None, :]
+                fine = np.geomspace(vals[max(gi - 1, 0)], vals[min(gi + 1, len(vals) - 1)], points)
+                basis = c.fine(0, fine)
+                sse = np.array([sum(_ls_sse(basis[v][fit][:, None], target[fit, j]) * w[j] for j in joints)
+                                for v in range(points)])
+                val, std = _parabola(fine, sse, int(np.argmin(sse)))
+                t.gridvals, t.grid_std = val, std * float(np.max(inflate[joints])) if joints else std
+            changed = True
+        return self.refine(terms, w) if changed else pred
+
     def _contribution(self, t: Term, unit: np.ndarray) -> np.ndarray:
         R, n = len(self.prep.rows), self.prep.dof
         out = np.zeros((R, n))
@@ -775,6 +824,22 @@ class Selector:
             boot[t.cand.name], post[t.cand.name] = b, g
             k += m
         return boot, post
+
+
+def _lag1(r: np.ndarray) -> np.ndarray:
+    """Lag-1 autocorrelation per column of a residual [R, n] (consecutive rows), clipped to [0, 0.999]."""
+    a, b = r[1:], r[:-1]
+    den = np.sqrt(np.sum(a * a, axis=0) * np.sum(b * b, axis=0))
+    rho = np.where(den > 0, np.sum(a * b, axis=0) / np.maximum(den, 1e-300), 0.0)
+    return np.clip(rho, 0.0, 0.999)
+
+
+def _ls_sse(X: np.ndarray, y: np.ndarray) -> float:
+    """Residual sum of squares of the least-squares fit of y [R] on X [R, k]."""
+    X = X.reshape(len(y), -1)
+    coef = np.linalg.lstsq(X, y, rcond=None)[0]
+    e = y - X @ coef
+    return float(e @ e)
 
 
 def _bsse(G: np.ndarray, h: np.ndarray, e: np.ndarray, theta: np.ndarray) -> np.ndarray:

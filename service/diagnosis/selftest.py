@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -214,18 +215,37 @@ def _lenient(robot: Robot, rec: Recording) -> dict[str, set[str]]:
     return cls
 
 
-def _match(hidden: list[str], found: list[str], cls: dict[str, set[str]]) -> tuple[int, int, set[str]]:
-    """(true positives, false positives, hidden names matched)."""
-    matched: set[str] = set()
-    used: set[str] = set()
+def _match(hidden: list[str], found: list[str], cls: dict[str, set[str]]
+           ) -> tuple[int, int, set[str], list[list[str]]]:
+    """(true positives, false positives, hidden names matched, hidden groups).
+
+    Hidden effects of one class (names the data cannot tell apart) form one group and count once: two friction
+    laws in a static recording, or a sensor gain and a torque-constant error on a motor-current robot, are one
+    finding. Found names of a matched class are one finding too (not false positives).
+    """
+    groups: list[list[str]] = []
     for h in hidden:
-        for f in found:
-            if f not in used and f in cls.get(h, {h}):
-                matched.add(h)
-                used.add(f)
+        c = cls.get(h, {h})
+        for g in groups:
+            if len(c) > 1 and cls.get(g[0], {g[0]}) == c:
+                g.append(h)
                 break
-    fp = len([f for f in found if f not in used])
-    return len(matched), fp, matched
+        else:
+            groups.append([h])
+    used: set[str] = set()
+    matched: set[str] = set()
+    classes: set[str] = set()
+    tp = 0
+    for g in groups:
+        c = cls.get(g[0], {g[0]})
+        f = next((f for f in found if f not in used and f in c), None)
+        if f is not None:
+            used.add(f)
+            matched.update(g)
+            classes |= c
+            tp += 1
+    fp = len([f for f in found if f not in used and f not in classes])
+    return tp, fp, matched, groups
 
 
 @dataclass
@@ -312,17 +332,22 @@ def run_case(index: int, rng: np.random.Generator, *, out_of_library: bool, hold
     case.status = detectability(real, robot, lib, floor, seed, case.static, draw.n)
     detectable = [h.name for h in lib if case.status[h.name] == "detectable"]
     names = [h.name for h in lib]
-    tp, fp, matched = _match(names, case.found, _classes(robot, real))
+    tp, fp, matched, groups = _match(names, case.found, _classes(robot, real))
     case.tp, case.fp = tp, fp
-    case.fn = len([nm for nm in detectable if nm not in matched])
-    case.fn_all = len(names) - tp
-    tpl, fpl, matched_l = _match(names, case.found, _lenient(robot, real))
+    case.fn = len([g for g in groups if not set(g) & matched and set(g) & set(detectable)])
+    case.fn_all = len(groups) - tp
+    tpl, fpl, matched_l, groups_l = _match(names, case.found, _lenient(robot, real))
     case.tp_lenient, case.fp_lenient = tpl, fpl
-    case.fn_lenient = len([nm for nm in detectable if nm not in matched_l])
+    case.fn_lenient = len([g for g in groups_l if not set(g) & matched_l and set(g) & set(detectable)])
     if detectable:
         cls = _classes(robot, real)
         case.top_right = bool(case.found) and any(case.found[0] in cls.get(nm, {nm}) for nm in names)
-    # Parameter errors of matched effects.
+    # Parameter errors of matched effects. Two or more friction laws on the same joints add their sliding levels
+    # (coulomb's tau_c, stribeck's fc, load_friction's tau_c act on the same sign(qd) column): only the sum is
+    # identifiable, and it is scored as such.
+    summed = not case.static and sum(h.name in LEVEL_KEY for h in lib) >= 2
+    if summed:
+        _score_friction_sum(case, lib, report, robot)
     for h in lib:
         if h.name not in matched:
             continue
@@ -335,6 +360,8 @@ def run_case(index: int, rng: np.random.Generator, *, out_of_library: bool, hold
         for p in e["params"]:
             key = p["key"]
             if key not in truth:
+                continue
+            if summed and h.name in LEVEL_KEY and (key.startswith(LEVEL_KEY[h.name]) or key.startswith("fs_j")):
                 continue
             tv, ev = truth[key], p["value"]
             if not p["identified"]:
@@ -408,6 +435,41 @@ def detectability(real: Recording, robot: Robot, lib: list[Effect], floor: list[
     return out
 
 
+#: The sliding-friction level parameter of each friction law (per joint: key + "k").
+LEVEL_KEY = {"coulomb": "j", "stribeck": "fc_j", "load_friction": "tau_c_j"}
+
+
+def _score_friction_sum(case: Case, lib: list[Effect], report: Any, robot: Robot) -> None:
+    """Score the per-joint sum of the sliding-friction levels of every hidden vs every named friction law."""
+    true_sum = np.zeros(robot.dof)
+    for h in lib:
+        if h.name in LEVEL_KEY:
+            tp = true_params(h, robot)
+            true_sum += np.array([tp.get(f"{LEVEL_KEY[h.name]}{k + 1}", 0.0) for k in range(robot.dof)])
+    found_sum = np.zeros(robot.dof)
+    ident = np.ones(robot.dof, dtype=bool)
+    present = np.zeros(robot.dof, dtype=bool)
+    for e in report.data["effects"]:
+        if e["name"] not in LEVEL_KEY:
+            continue
+        for p in e["params"]:
+            key = p["key"]
+            if key.startswith(LEVEL_KEY[e["name"]]) and key[len(LEVEL_KEY[e["name"]]):].isdigit():
+                k = int(key[len(LEVEL_KEY[e["name"]]):]) - 1
+                found_sum[k] += p["value"]
+                present[k] = True
+                ident[k] &= bool(p["identified"])
+    for k in range(robot.dof):
+        if true_sum[k] == 0.0:
+            continue
+        if not (present[k] and ident[k]):
+            case.not_identified.append(f"friction_sum.j{k + 1}")
+            continue
+        case.params.append({"effect": "friction_sum", "key": f"level_j{k + 1}", "true": float(true_sum[k]),
+                            "fitted": float(found_sum[k]), "rel_error": abs(found_sum[k] - true_sum[k]) / abs(
+                                true_sum[k])})
+
+
 def _gain_truth(h: Effect, robot: Robot, found: str) -> dict[str, float]:
     """A hidden sensor gain read as a torque-constant error or the other way round (gain = 1 / factor)."""
     if h.name == "sensor_gain":
@@ -464,7 +526,7 @@ def summarise(results: list[Case]) -> dict[str, Any]:
     not_id: dict[str, int] = {}
     for c in lib:
         for k in c.not_identified:
-            name = k.split(".")[0] + "." + "".join(ch for ch in k.split(".")[1] if not ch.isdigit()).rstrip("_j")
+            name = re.sub(r"\d+$", "*", k)  # coulomb.j3 -> coulomb.j*
             not_id[name] = not_id.get(name, 0) + 1
 
     def ratio(a: float, b: float) -> float | None:

@@ -152,3 +152,103 @@ def test_blind_selftest_on_small_static_cases():
     assert s["recall_detectable"] in (None, 1.0)
     assert s["unexplained_ool"] == 1.0 and s["ool_no_false_effect"] == 1.0
     assert len(result["cases"]) == 5
+
+
+def _html_images(html: str, out_dir) -> dict[str, str]:
+    """alt -> src of every <img>; each src must be an embedded PNG or a relative file that exists."""
+    import re
+
+    imgs = dict(re.findall(r'<img alt="([^"]*)" src="([^"]*)"', html))
+    for alt, src in imgs.items():
+        if not src.startswith("data:image/png;base64,"):
+            assert "://" not in src and (out_dir / src).is_file(), (alt, src[:60])
+    return imgs
+
+
+def test_done_when_cli_sim_then_diagnose(tmp_path):
+    """Issue 7's 'Done when': `wrench sim ... --effects "coulomb(j2=1.5),sensor_gain(j4=1.04)"` then
+    `wrench diagnose --robot iiwa7 --real REC --out DIR` names those two effects, their parameters and the shrink,
+    and report.html is self-contained with the breakdown tables and the before/after plots."""
+    from typer.testing import CliRunner
+
+    from service.cli import app
+
+    runner = CliRunner()
+    rec = tmp_path / "real.parquet"
+    res = runner.invoke(app, ["sim", "excitation", "--robot", "iiwa7", "--n", "2", "--seed", "4", "--effects",
+                              f"coulomb(j2=1.5),sensor_gain(j4=1.04),{NOISE}", "--out", str(rec)])
+    assert res.exit_code == 0, res.output
+    out = tmp_path / "diag"
+    res = runner.invoke(app, ["diagnose", "--robot", "iiwa7", "--real", str(rec), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    data = json.loads((out / "report.json").read_text())
+    assert sorted(e["name"] for e in data["effects"]) == ["coulomb", "sensor_gain"]
+    params = {(e["name"], p["key"]): p for e in data["effects"] for p in e["params"]}
+    assert set(params) == {("coulomb", "j2"), ("sensor_gain", "j4")}
+    assert params["coulomb", "j2"]["value"] == pytest.approx(1.5, rel=0.1)
+    assert params["sensor_gain", "j4"]["value"] == pytest.approx(1.04, rel=0.1 * 0.04)  # 10 % of the gain error
+    assert params["coulomb", "j2"]["identified"] and params["sensor_gain", "j4"]["identified"]
+    shrink = data["shrink"]["shrink"]
+    assert shrink[1] > 0.8 and shrink[3] > 0.8
+    assert data["verdict"]["status"] == "explained"
+    html = (out / "report.html").read_text()
+    imgs = _html_images(html, out)
+    assert {"breakdown", "rms_per_joint", "residual_time", "ranking", "wrench"} <= set(imgs)
+    for heading in ("Where the gap lies", "Which effect causes it", "How far it shrinks", "<h3>reach",
+                    "<h3>velocity", "<h3>time", "coulomb(j2=", "sensor_gain(j4="):
+        assert heading in html, heading
+    assert html.count("<table") >= 8
+    assert "<script" not in html and "<link" not in html
+
+
+def _write_bare_csv(path, rec: Recording, noise: float, wrench: bool) -> None:
+    """A recording as a user's logger would write it: a CSV with only documented columns, no metadata at all."""
+    rng = np.random.default_rng(2)
+    cols = [np.asarray(rec.t), np.asarray(rec.episode)]
+    head = ["t", "episode"]
+    q, tau = np.asarray(rec.q), np.asarray(rec.tau)
+    for j in range(q.shape[1]):
+        cols.append(q[:, j])
+        head.append(f"q_{j + 1}")
+    for j in range(q.shape[1]):
+        cols.append(tau[:, j] + rng.normal(0.0, noise, len(tau)))
+        head.append(f"tau_{j + 1}")
+    if wrench:
+        W = np.asarray(rec.wrench)
+        for k, name in enumerate(("f_x", "f_y", "f_z", "m_x", "m_y", "m_z")):
+            cols.append(W[:, k])
+            head.append(name)
+    np.savetxt(path, np.column_stack(cols), delimiter=",", header=",".join(head), comments="", fmt="%.10g")
+
+
+def test_hand_written_csv_without_any_metadata(iiwa7, tmp_path):
+    """No qd, no qdd, no metadata line: the CLI reads the documented columns and names the two effects; without
+    the wrench columns the unknown pushes are the remainder, and the report says where (the pushed episodes)."""
+    from typer.testing import CliRunner
+
+    from service.cli import app
+
+    sim = _excitation(iiwa7, "coulomb(j2=1.5),sensor_gain(j4=1.04)", seed=7, contact_fraction=0.5)
+    contact = np.asarray(sim.extra["x_contact"]) > 0
+    assert 0 < contact.mean() < 0.5
+    runner = CliRunner()
+    for wrench in (True, False):
+        path = tmp_path / f"user_{wrench}.csv"
+        _write_bare_csv(path, sim, 0.005, wrench)
+        assert path.read_text().splitlines()[0].startswith("t,episode,q_1")
+        out = tmp_path / f"d_{wrench}"
+        res = runner.invoke(app, ["diagnose", "--robot", "iiwa7", "--real", str(path), "--out", str(out)])
+        assert res.exit_code == 0, res.output
+        data = json.loads((out / "report.json").read_text())
+        assert data["recording"]["qdd"] == "derived"
+        names = sorted(e["name"] for e in data["effects"])
+        if wrench:
+            assert names == ["coulomb", "sensor_gain"]
+            assert data["verdict"]["status"] == "explained"
+            gain = next(p["value"] for e in data["effects"] for p in e["params"] if p["key"] == "j4")
+            assert gain == pytest.approx(1.04, abs=0.004)
+        else:
+            assert any("no ground-truth wrench" in n for n in data["notes"])
+            assert data["verdict"]["status"] == "unexplained"
+            time_cells = [c for c in data["remainder"]["breakdown"]["time"] if c["share"] > 0.5]
+            assert time_cells, "the remainder should sit in the pushed episode"

@@ -19,7 +19,8 @@ def demo(
     recording: Annotated[Path | None, typer.Option("--recording", help="replay this recording instead of the "
                                                                        "digital twin")] = None,
     scenario: Annotated[str | None, typer.Option("--scenario", help="twin scenario (default: the robot's)")] = None,
-    effects: Annotated[str | None, typer.Option("--effects", help='twin effects, e.g. "@realistic"')] = None,
+    effects: Annotated[str, typer.Option("--effects", help='effects of the twin that plays the robot '
+                                               '("none": the ideal model)')] = "@realistic",
     seed: Annotated[int, typer.Option("--seed")] = 0,
     start: Annotated[str, typer.Option("--start", help="'contact' (where the contact begins) or seconds into the "
                                                        "recording")] = "contact",

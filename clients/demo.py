@@ -23,7 +23,14 @@ from rich.text import Text
 
 from clients.adapters import get_adapter
 from clients.http import WrenchClient
-from clients.sim import ControllerRun, SimulatedController, contact_start, payload_of, twin_recording
+from clients.sim import (
+    DEFAULT_EFFECTS,
+    ControllerRun,
+    SimulatedController,
+    contact_start,
+    payload_of,
+    twin_recording,
+)
 from clients.types import AXES
 
 STATUS_STYLE = {"fresh": "green", "stale": "yellow", "invalid": "red"}
@@ -98,7 +105,7 @@ def plot_run(run: ControllerRun, robot: str, path: Path, title: str) -> None:
 
 
 def run_demo(robot: str, url: str, duration_s: float, *, plot: Path | None = None, recording: Path | None = None,
-             scenario: str | None = None, seed: int = 0, effects: str | None = None, transport: str = "ws",
+             scenario: str | None = None, seed: int = 0, effects: str | None = DEFAULT_EFFECTS, transport: str = "ws",
              framing: str = "msgpack", start: str = "contact", live: bool = True,
              console: Console | None = None) -> dict[str, Any]:
     """Run the loop for duration_s; print live; returns the summary (and writes the plot)."""
@@ -115,7 +122,7 @@ def run_demo(robot: str, url: str, duration_s: float, *, plot: Path | None = Non
     else:
         with console.status(f"digital twin: generating {robot}'s scenario"):
             rec = twin_recording(robot, scenario=scenario, seed=seed, effects=effects)
-        source = f"digital twin ({rec.scenario or scenario}, seed {seed})"
+        source = f"digital twin ({rec.scenario or scenario}, seed {seed}, effects {effects or 'none'})"
     start_s = contact_start(rec) if start == "contact" else float(rec.t[0]) + float(start)
     adapter = cls(url, framing=framing, transport=transport, payload=payload_of(rec))  # type: ignore[arg-type]
     ctl = SimulatedController(adapter, rec, start_s=start_s)

@@ -34,11 +34,18 @@ SCENARIOS: dict[str, tuple[str, int, dict[str, Any]]] = {
     "continuum": ("continuum", 60, {}),
 }
 STATUS_CODES = {"fresh": 0, "stale": 1, "invalid": 2}
+#: The twin plays the real robot: its `@realistic` effects (friction, sensor errors, ...) unless told otherwise,
+#: because on the ideal model every estimator looks exact and the comparison tells nothing.
+DEFAULT_EFFECTS = "@realistic"
+IDEAL = ("none", "ideal")
 
 
 def twin_recording(robot: str, *, scenario: str | None = None, n: int | None = None, seed: int = 0,
-                   effects: str | None = None) -> Any:
+                   effects: str | None = DEFAULT_EFFECTS) -> Any:
     """A recording of `robot` from the digital twin: its default scenario (SCENARIOS) unless one is named.
+
+    `effects` is an effect spec of the twin (`wrench sim --effects`); "none" (or "ideal", or None) is the ideal
+    model.
 
     Cached (recordings are read-only): the same arguments give the same object.
     """
@@ -57,12 +64,14 @@ def _twin_recording(robot: str, scenario: str | None, n: int | None, seed: int, 
         raise ValueError(f"unknown scenario {name!r}; known: {', '.join(scenarios)}")
     sc = scenarios[name]
     if robot == "continuum":
-        return sc.generate(None, n or default_n, seed, effects or (), lambda done, total: None)  # type: ignore[arg-type]
+        spec = "ideal" if effects is None or effects.strip().lower() in IDEAL else effects
+        return sc.generate(None, n or default_n, seed, spec, lambda done, total: None)  # type: ignore[arg-type]
     from service.robots import get_robot
     from service.sim.effects import parse_effects
 
     r = get_robot(robot)
-    effect_list = parse_effects(effects, r) if effects else ()
+    ideal = effects is None or effects.strip().lower() in IDEAL or not effects.strip()
+    effect_list = () if ideal else parse_effects(effects, r)
     fn: Callable[..., Any] = sc.generate
     if kw:
         import inspect

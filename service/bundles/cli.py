@@ -1,4 +1,4 @@
-"""`wrench bundle inspect|verify|list`: look at a bundle, check it, list a registry.
+"""`wrench bundle inspect|verify|list|activate|rollback`: look at a bundle, check it, list a registry, pin versions.
 
 Imports of the heavy modules (Pinocchio, onnxruntime, estimators) happen inside the commands.
 """
@@ -156,3 +156,52 @@ def list_(
             t.add_row(robot, v.version, v.kind or "?", "*" if v.active else "",
                       "[green]ok[/green]" if v.valid else f"[red]FAIL[/red] {v.problem or ''}", v.created or "")
     _console().print(t)
+
+
+def _local_registry(registry: Path | None) -> tuple[Any, str]:
+    """The registry on disk with a one-off token: whoever can write the directory may pin versions in it."""
+    import secrets
+
+    from service.bundles.registry import Registry, registry_root
+
+    token = secrets.token_hex(16)
+    return Registry(registry_root(registry), token), token
+
+
+@app.command()
+def activate(
+    robot: Annotated[str, typer.Argument(help="robot id, e.g. iiwa7")],
+    version: Annotated[str, typer.Argument(help="the version to serve by default, e.g. static-dnn-1")],
+    registry: Annotated[Path | None, typer.Option("--registry", help="registry directory (default: "
+                                                                     "$WRENCH_REGISTRY, else the shipped models/)")]
+    = None,
+) -> None:
+    """Pin VERSION as ROBOT's default (verified first; logged in ACTIVE.history; live: POST /v1/registry/reload)."""
+    from service.errors import WrenchError
+
+    try:
+        reg, token = _local_registry(registry)
+        info = reg.activate(robot, version, token)
+    except WrenchError as exc:
+        _console().print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(code=2) from None
+    _console().print(f"{robot}: {info.version} ({info.kind}) is active in {reg.root}")
+
+
+@app.command()
+def rollback(
+    robot: Annotated[str, typer.Argument(help="robot id, e.g. iiwa7")],
+    registry: Annotated[Path | None, typer.Option("--registry", help="registry directory (default: "
+                                                                     "$WRENCH_REGISTRY, else the shipped models/)")]
+    = None,
+) -> None:
+    """Go back to the version ROBOT served before the current one (ACTIVE.history)."""
+    from service.errors import WrenchError
+
+    try:
+        reg, token = _local_registry(registry)
+        info = reg.rollback(robot, token)
+    except WrenchError as exc:
+        _console().print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(code=2) from None
+    _console().print(f"{robot}: back to {info.version} ({info.kind}) in {reg.root}")

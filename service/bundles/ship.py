@@ -4,9 +4,10 @@ For every shipped robot (`service.robots.list_robot_ids()`):
 - `<robot>/pfem-1/`: the Jacobian-transpose pseudo-inverse (PFEM, damping 0) on the nominal gravity model;
 - `<robot>/dls-1/`: the damped least-squares variant, damping 0.05;
 both with split-conformal 90 % intervals calibrated on a held-out simulated static set (scenario random-wrench),
-and the coverage on a second, independent held-out set recorded under `benchmarks`. `<robot>/ACTIVE` pins
-pfem-1. Everything is seeded, so a rerun gives the same numbers; a bundle whose manifest would differ only in
-its creation time and git commit is left as it is.
+and the coverage on a second, independent held-out set recorded under `benchmarks`. A new robot's
+`<robot>/ACTIVE` pins pfem-1; an existing pin (a learned bundle shipped for that robot) is kept. Everything is
+seeded, so a rerun gives the same numbers; a bundle whose manifest would differ only in its creation time and git
+commit is left as it is.
 
 Effects of the twin for calibration: the robot's `@realistic` preset when `service.sim.effects.presets.REALISTIC`
 has one; otherwise the sensor-stage effects that exist (seeded random draws of `sensor_gain`, plus `noise` and
@@ -134,7 +135,9 @@ def build_robot_bundles(robot_id: str, out: Path, n_cal: int, n_test: int, comma
             continue
         write_bundle(target, provenance=provenance(**prov_args), overwrite=True, **fields)  # type: ignore[arg-type]
         lines.append(f"{robot_id}/{version}: coverage {' '.join(f'{c:.3f}' for c in coverage)}")
-    (out / robot_id / ACTIVE).write_text("pfem-1\n", encoding="utf-8")
+    active = out / robot_id / ACTIVE
+    if not active.exists():  # a robot's learned bundle, once shipped and activated, stays its default
+        active.write_text("pfem-1\n", encoding="utf-8")
     return lines
 
 

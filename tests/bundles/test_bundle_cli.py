@@ -52,6 +52,21 @@ def test_list(registry_root):
     assert res.exit_code == 2 and "does not exist" in res.output
 
 
+def test_activate_and_rollback_pin_versions_and_keep_history(registry_root):
+    active = registry_root / "iiwa7" / "ACTIVE"
+    active.write_text("v1\n")
+    res = runner.invoke(app, ["activate", "iiwa7", "v2", "--registry", str(registry_root)], env={"COLUMNS": "200"})
+    assert res.exit_code == 0, res.output
+    assert active.read_text().strip() == "v2"
+    history = (registry_root / "iiwa7" / "ACTIVE.history").read_text().split("\n")
+    assert [line.split()[1:] for line in history if line] == [["activate", "v1"], ["activate", "v2"]]
+    res = runner.invoke(app, ["activate", "iiwa7", "v99", "--registry", str(registry_root)], env={"COLUMNS": "200"})
+    assert res.exit_code == 2 and "v99" in res.output and active.read_text().strip() == "v2"
+    res = runner.invoke(app, ["rollback", "iiwa7", "--registry", str(registry_root)], env={"COLUMNS": "200"})
+    assert res.exit_code == 0, res.output
+    assert active.read_text().strip() == "v1"
+
+
 def test_cli_import_is_light():
     code = ("import sys; import service.bundles.cli, service.bundles.registry, service.bundles; "
             "heavy = [m for m in ('pinocchio', 'onnxruntime', 'torch', 'service.estimators.jacobian') "

@@ -28,8 +28,15 @@ def test_shipped_bundle_verifies(robot, version, damping):
     assert sum(p.stat().st_size for p in path.iterdir()) < 16_000
 
 
+#: The default model of a robot is its best shipped estimator on the realistic twin (models/README.md says why);
+#: robots without a learned bundle serve PFEM.
+LEARNED_DEFAULTS = {"iiwa7": ("static-dnn-1", "static-dnn"), "heavy6": ("residual-1", "residual")}
+
+
 @pytest.mark.parametrize("robot", ROBOTS)
-def test_shipped_default_is_pfem(shipped, robot):
+def test_shipped_default_is_the_robots_best_model(shipped, robot):
     assert robot in shipped.robots()
-    assert (EMBEDDED_ROOT / robot / "ACTIVE").read_text().strip() == "pfem-1"
-    assert shipped.get(robot).version == "pfem-1"
+    version, kind = LEARNED_DEFAULTS.get(robot, ("pfem-1", "jacobian"))
+    assert (EMBEDDED_ROOT / robot / "ACTIVE").read_text().strip() == version
+    bundle = shipped.get(robot)
+    assert (bundle.version, bundle.manifest.kind) == (version, kind)

@@ -35,7 +35,9 @@ ALL_FLAG_NAMES: dict[int, str] = {**FLAG_NAMES, FLAG_JOINT_LIMIT: "joint_limit",
 
 JOINT_FIELDS = ("q", "qd", "qdd", "tau", "cur")
 VECTOR3_FIELDS = ("g", "load_com", "fap")
-REQUEST_FIELDS = frozenset({*JOINT_FIELDS, *VECTOR3_FIELDS, "load_mass", "t", "version", "ft"})
+#: Sensor channels that are not joint vectors: the wrist F/T reading [6] and the tendons [K] of a continuum robot.
+SENSOR_FIELDS = ("ft", "tendon_pos", "tendon_tension")
+REQUEST_FIELDS = frozenset({*JOINT_FIELDS, *VECTOR3_FIELDS, *SENSOR_FIELDS, "load_mass", "t", "version"})
 ORJSON_NUMPY = orjson.OPT_SERIALIZE_NUMPY
 
 _flag_cache: dict[int, list[str]] = {}
@@ -167,6 +169,97 @@ class RobotLimits:
 
 
 @dataclass(frozen=True)
+class ChannelSpec:
+    """What a bundle's estimator reads from each sample, for the wire checks.
+
+    `required`: channels every sample must carry; `one_of`: at least one of these must be there (the measured
+    joint effort: tau or cur); `widths`: the length of each sensor channel's vector (ft 6, tendon_* the robot's
+    tendon count); `min_widths`: where only a least length is known (the estimator's highest feature column + 1).
+    `needs_q`: whether q is read at all (a continuum robot's sequence model reads only its tendons: a sample may
+    then leave q out, and the estimator gets zeros in its place, which it never reads).
+    """
+
+    required: tuple[str, ...]
+    one_of: tuple[str, ...]
+    widths: Mapping[str, int]
+    min_widths: Mapping[str, int]
+    needs_q: bool
+
+    @property
+    def default_channels(self) -> list[str]:
+        """A session's channels when its hello names none."""
+        return list(dict.fromkeys([*self.required, *self.one_of[:1]]))
+
+    def describe(self) -> str:
+        parts = list(self.required)
+        if self.one_of:
+            parts.append(" or ".join(self.one_of))
+        return ", ".join(parts)
+
+    def check_width(self, name: str, width: int) -> None:
+        """Refuse a sensor vector of the wrong length, naming the length this bundle needs."""
+        want = self.widths.get(name)
+        if want is not None and width != want:
+            raise ShapeError(name, f"[{want}] or [N, {want}]", (width,))
+        least = self.min_widths.get(name)
+        if want is None and least is not None and width < least:
+            raise ShapeError(name, f"[>= {least}] (the model reads column {least})", (width,))
+
+
+DEFAULT_SPEC = ChannelSpec(required=("q",), one_of=("tau", "cur"), widths={"ft": 6}, min_widths={}, needs_q=True)
+
+
+def channel_spec(bundle: Any) -> ChannelSpec:
+    """The channels the estimator of `bundle` (a LoadedBundle) reads, by estimator kind.
+
+    sequence: the channels of its features (`estimator.input_channels`); tool-gravity: q and the F/T reading;
+    every other kind: q and tau or cur. Tendon widths come from the robot (`n_tendons`), else from the bundle's
+    valid_ranges, else only the least width the features need.
+    """
+    est = bundle.estimator
+    robot = bundle.robot
+    kind = bundle.manifest.kind
+    widths: dict[str, int] = {"ft": 6}
+    n_tendons = int(getattr(robot, "n_tendons", 0) or 0)
+    for ch in ("tendon_pos", "tendon_tension"):
+        ranges = bundle.manifest.valid_ranges.get(ch)
+        if n_tendons > 0:
+            widths[ch] = n_tendons
+        elif ranges and len(ranges) % 2 == 0:
+            widths[ch] = len(ranges) // 2
+    channels = getattr(est, "input_channels", None)
+    if channels is not None:
+        min_widths = {ch: int(est.channel_width(ch)) for ch in channels if ch != "q"}
+        return ChannelSpec(required=tuple(channels), one_of=(), widths=widths, min_widths=min_widths,
+                           needs_q="q" in channels)
+    if kind == "tool-gravity":
+        return ChannelSpec(required=("q", "ft"), one_of=(), widths=widths, min_widths={}, needs_q=True)
+    return ChannelSpec(required=("q",), one_of=("tau", "cur"), widths=widths, min_widths={}, needs_q=True)
+
+
+def sensor_batch(value: Any, n: int | None, what: str, spec: ChannelSpec) -> np.ndarray:
+    """A sensor channel ([k] for one sample or [N, k]) as [N, k], its length checked against `spec`.
+
+    `n` None: the channel fixes the number of samples (a request without q); else a [k] vector is broadcast to
+    the n samples (one F/T reading for the whole batch) only for ft, and tendons must give one row per sample.
+    """
+    arr = _numbers(value, what)
+    if arr.ndim == 1:
+        spec.check_width(what, arr.shape[0])
+        if n is not None and n != 1 and what != "ft":
+            raise ShapeError(what, f"[{n}, {arr.shape[0]}] (one row per sample)", arr.shape)
+        _check_finite(arr, what)
+        return np.broadcast_to(arr, (n or 1, arr.shape[0]))
+    if arr.ndim != 2 or arr.shape[0] == 0:
+        raise ShapeError(what, "[k] or [N, k]", arr.shape)
+    spec.check_width(what, arr.shape[1])
+    if n is not None and arr.shape[0] != n:
+        raise ShapeError(what, f"[{n}, {arr.shape[1]}] (as many samples as q)", arr.shape)
+    _check_finite(arr, what)
+    return arr
+
+
+@dataclass(frozen=True)
 class ParsedRequest:
     inputs: JointInputs
     single: bool
@@ -174,21 +267,40 @@ class ParsedRequest:
     limit_flags: np.ndarray  # [N] FLAG_JOINT_LIMIT where a joint is outside its limits (policy flag)
 
 
-def parse_request(body: Any, limits: RobotLimits, policy: str, max_batch: int) -> ParsedRequest:
-    """One sample or a batch from a decoded JSON/msgpack object -> validated JointInputs."""
+def parse_request(body: Any, limits: RobotLimits, policy: str, max_batch: int,
+                  spec: ChannelSpec | None = None) -> ParsedRequest:
+    """One sample or a batch from a decoded JSON/msgpack object -> validated JointInputs.
+
+    `spec` (`channel_spec(bundle)`) says which channels the bundle's estimator needs and their lengths; without
+    one, the request needs q and tau, cur or ft (the rigid-arm estimators).
+    """
     if not isinstance(body, dict):
         raise InvalidField("body", f"expected an object with q, tau or cur, ...; got {type(body).__name__}")
     unknown = body.keys() - REQUEST_FIELDS
     if unknown:
         raise InvalidField(sorted(unknown)[0], f"unknown field; known: {', '.join(sorted(REQUEST_FIELDS))}")
-    if body.get("q") is None:
-        raise InvalidField("q", "required: joint positions [n] or [N, n]")
+    legacy = spec is None
+    spec = spec or DEFAULT_SPEC
+    for name in spec.required:
+        if body.get(name) is None:
+            if name == "q":
+                raise InvalidField("q", "required: joint positions [n] or [N, n]")
+            raise InvalidField(name, f"required by this model: {spec.describe()} ([k] or [N, k] per channel)")
     version = body.get("version")
     if version is not None and not isinstance(version, str):
         raise InvalidField("version", "expected a string")
     dof = limits.dof
-    q, single = joint_batch(body["q"], dof, "q")
-    n = q.shape[0]
+    sensors: dict[str, np.ndarray | None] = dict.fromkeys(SENSOR_FIELDS)
+    if body.get("q") is not None:
+        q, single = joint_batch(body["q"], dof, "q")
+        n = q.shape[0]
+    else:  # a model that does not read q (spec.needs_q false): the samples are counted by its first channel
+        first = spec.required[0]
+        arr = sensor_batch(body[first], None, first, spec)
+        sensors[first] = arr
+        n = arr.shape[0]
+        single = _numbers(body[first], first).ndim == 1
+        q = np.zeros((n, dof))
     if n > max_batch:
         raise BatchTooLarge(n, max_batch)
     joints: dict[str, np.ndarray | None] = {}
@@ -201,11 +313,14 @@ def parse_request(body: Any, limits: RobotLimits, policy: str, max_batch: int) -
         if arr.shape[0] != n:
             raise ShapeError(name, f"[{n}, {dof}] (as many samples as q)", arr.shape)
         joints[name] = arr
-    ft_raw = body.get("ft")
-    ft = None if ft_raw is None else vector_batch(ft_raw, n, 6, "ft")
-    if joints["tau"] is None and joints["cur"] is None and ft is None:
-        raise InvalidField("tau", "required: joint torques tau (or motor currents cur, or the F/T reading ft) "
-                                  "[n] or [N, n]")
+    for name in SENSOR_FIELDS:
+        if sensors[name] is None and body.get(name) is not None:
+            sensors[name] = sensor_batch(body[name], n, name, spec)
+    ft = sensors["ft"]
+    if legacy or spec.one_of:
+        if joints["tau"] is None and joints["cur"] is None and ft is None:
+            raise InvalidField("tau", "required: joint torques tau (or motor currents cur, or the F/T reading ft) "
+                                      "[n] or [N, n]")
     tau = joints["tau"]  # estimators turn cur into torque themselves (JointInputs.joint_torque)
     g = body.get("g")
     gravity = (np.broadcast_to(STANDARD_GRAVITY, (n, 3)) if g is None
@@ -218,11 +333,12 @@ def parse_request(body: Any, limits: RobotLimits, policy: str, max_batch: int) -
     fap = None if fp is None else vector_batch(fp, n, 3, "fap")
     tt = body.get("t")
     t = None if tt is None else scalar_batch(tt, n, "t")
-    outside = limits.outside(q)
+    outside = limits.outside(q) if body.get("q") is not None else np.zeros(n, dtype=bool)
     if outside.any() and policy == "refuse":
         raise limits.refuse(q, outside)
     inputs = JointInputs(q=q, qd=joints["qd"], qdd=joints["qdd"], tau=tau, cur=joints["cur"], gravity=gravity,
-                         load_mass=load_mass, load_com=load_com, fap=fap, t=t, ft=ft)
+                         load_mass=load_mass, load_com=load_com, fap=fap, t=t, ft=ft,
+                         tendon_pos=sensors["tendon_pos"], tendon_tension=sensors["tendon_tension"])
     return ParsedRequest(inputs, single, version, np.where(outside, FLAG_JOINT_LIMIT, 0).astype(np.int64))
 
 

@@ -15,6 +15,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from service.api.codec import (
     FLAG_STALE_MODEL,
+    channel_spec,
     dumps_json,
     dumps_msgpack,
     estimate_answer,
@@ -195,7 +196,8 @@ def build_router(state: Any) -> APIRouter:
         version = obj.get("version") if isinstance(obj, dict) else None
         bundle = state.bundle(robot, version if isinstance(version, str) else None)
         kind = bundle.manifest.kind
-        parsed = parse_request(obj, state.limits(bundle.robot), settings.joint_limit_policy, settings.max_batch)
+        parsed = parse_request(obj, state.limits(bundle.robot), settings.joint_limit_policy, settings.max_batch,
+                               channel_spec(bundle))
         t1 = time.perf_counter()
         est = await estimate_batch(bundle, parsed.inputs, settings.batch_chunk)
         t2 = time.perf_counter()

@@ -26,7 +26,9 @@ class ErrorBody(BaseModel):
 class EstimateRequest(_Wire):
     """One sample (joint vectors [n]) or a batch ([N, n]); names follow the recording format."""
 
-    q: JointValues = Field(description="joint positions, rad (m for prismatic joints)")
+    q: JointValues | None = Field(None, description="joint positions, rad (m for prismatic joints); required "
+                                                      "unless the model reads none (a continuum robot's sequence "
+                                                      "model reads only its tendons)")
     qd: JointValues | None = Field(None, description="joint velocities, rad/s")
     qdd: JointValues | None = Field(None, description="joint accelerations, rad/s² (dynamic estimators)")
     tau: JointValues | None = Field(None, description="measured joint torques, N·m (what the actuators exert)")
@@ -39,6 +41,10 @@ class EstimateRequest(_Wire):
     fap: Vector | list[Vector] | None = Field(None, description="force application point (tool point), m, flange")
     ft: list[float] | list[list[float]] | None = Field(None, description="wrist F/T sensor reading [6] or [N, 6], "
                                                                         "N and N·m, sensor frame (tool-gravity)")
+    tendon_pos: list[float] | list[list[float]] | None = Field(
+        None, description="tendon displacements [K] or [N, K], m (continuum robots; K = the robot's tendons)")
+    tendon_tension: list[float] | list[list[float]] | None = Field(
+        None, description="tendon tensions [K] or [N, K], N (continuum robots)")
     t: float | list[float] | None = Field(None, description="sample time, s (stateful estimators)")
     version: str | None = Field(None, description="model version; default: the robot's active version")
 
@@ -135,7 +141,7 @@ class Sample(_Wire):
     type: Literal["sample"] = "sample"
     seq: int | None = None
     t: float | None = None
-    q: Vector
+    q: Vector | None = None
     qd: Vector | None = None
     qdd: Vector | None = None
     tau: Vector | None = None
@@ -144,6 +150,9 @@ class Sample(_Wire):
     load_mass: float | None = None
     load_com: Vector | None = None
     fap: Vector | None = None
+    ft: Vector | None = Field(None, description="F/T sensor reading [6], N and N·m, sensor frame")
+    tendon_pos: Vector | None = Field(None, description="tendon displacements [K], m (continuum robots)")
+    tendon_tension: Vector | None = Field(None, description="tendon tensions [K], N (continuum robots)")
 
 
 class Answer(BaseModel):

@@ -6,8 +6,11 @@ Protocol (one JSON or MessagePack object per frame):
   "framing": "json"}` (all optional). The server answers `{"type": "session", ...}` naming the pinned model
   version: the session keeps that bundle (its estimator objects) until it ends, whatever is activated meanwhile;
   answers then carry the `stale_model` flag.
-- Samples: `{"seq": 17, "t": 0.017, "q": [...], "tau": [...]}` with the channels of the hello (q and tau or cur;
-  qd, qdd, g, load_mass, load_com, fap optional). One answer per sample, in order:
+- Samples: `{"seq": 17, "t": 0.017, "q": [...], "tau": [...]}` with the channels of the hello: what the bundle's
+  estimator reads (rigid arms: q and tau or cur; tool-gravity: q and ft, the F/T reading [6]; a continuum robot's
+  sequence model: tendon_pos and tendon_tension [n_tendons], no q), and optionally qd, qdd, g, load_mass,
+  load_com, fap, ft. A hello without `channels` gets the bundle's. A sample whose channel is missing or has the
+  wrong length gets an error frame naming the channel and the length. One answer per sample, in order:
   `{"type": "answer", "seq", "t", "wrench", "sigma", "flags", "condition_number", "version", "tared",
   "drift_tracking", "dropped", "latency_us"}`.
 - Controls: `{"type": "payload", "load_mass": m, "load_com": [...], "fap": [...]}` (takes effect from the next
@@ -30,12 +33,13 @@ from typing import Any
 
 import numpy as np
 
-from service.api.codec import FLAG_JOINT_LIMIT, FLAG_STALE_MODEL, finite_list, flag_names
+from service.api.codec import FLAG_JOINT_LIMIT, FLAG_STALE_MODEL, channel_spec, finite_list, flag_names
 from service.api.errors import InvalidField, ProtocolError
 from service.estimators.base import JointInputs
 from service.physics.core import STANDARD_GRAVITY
 
-SAMPLE_CHANNELS = frozenset({"q", "qd", "qdd", "tau", "cur", "g", "load_mass", "load_com", "fap"})
+SAMPLE_CHANNELS = frozenset({"q", "qd", "qdd", "tau", "cur", "g", "load_mass", "load_com", "fap", "ft",
+                             "tendon_pos", "tendon_tension"})
 HELLO_FIELDS = frozenset({"type", "version", "rate_hz", "channels", "payload", "fap", "g", "framing",
                           "drift_time_constant_s"})
 _session_ids = itertools.count(1)
@@ -121,16 +125,25 @@ class StreamSession:
         self.framing = hello.get("framing", "json")
         if self.framing not in ("json", "msgpack"):
             raise InvalidField("framing", "expected 'json' or 'msgpack'")
-        default_channels = ["q", "cur"] if self.bundle.robot.sensing_mode == "motor_current" else ["q", "tau"]
+        self.spec = spec = channel_spec(self.bundle)
+        if spec.one_of:
+            default_channels = ["q", "cur"] if self.bundle.robot.sensing_mode == "motor_current" else ["q", "tau"]
+            default_channels = list(dict.fromkeys([*spec.required, *default_channels]))
+        else:
+            default_channels = spec.default_channels
         channels = hello.get("channels", default_channels)
         if not isinstance(channels, list) or not all(isinstance(c, str) for c in channels):
             raise InvalidField("channels", "expected a list of channel names")
         bad = [c for c in channels if c not in SAMPLE_CHANNELS]
         if bad:
             raise InvalidField("channels", f"unknown channel {bad[0]!r}; known: {', '.join(sorted(SAMPLE_CHANNELS))}")
-        if "q" not in channels or not ({"tau", "cur"} & set(channels)):
-            raise InvalidField("channels", "must include q and tau or cur")
+        missing = [c for c in spec.required if c not in channels]
+        if missing or (spec.one_of and not (set(spec.one_of) & set(channels))):
+            what = "q and tau or cur" if spec.one_of and spec.required == ("q",) else spec.describe()
+            raise InvalidField("channels", f"must include {what} (the {self.bundle.manifest.kind} model of "
+                                           f"{robot_id} reads them)")
         self.channels = tuple(dict.fromkeys(channels))
+        self.has_q = "q" in self.channels
         self.allowed = frozenset({"type", "seq", "t", *self.channels})
         self.gravity = (np.array([STANDARD_GRAVITY]) if hello.get("g") is None else _vec3(hello["g"], "g"))
         self.load_mass: np.ndarray | None = None
@@ -159,9 +172,12 @@ class StreamSession:
         self.metrics = state.session_metrics(robot_id, self.kind, self.rate_hz)
         self._lower = self.limits.lower.tolist()
         self._upper = self.limits.upper.tolist()
-        # 0: a joint vector, 1: a 3-vector, 2: a mass, 3: a joint vector checked only (JointInputs has no qdd)
-        kinds = {"q": 0, "qd": 0, "tau": 0, "cur": 0, "qdd": 3, "load_mass": 2}
+        # 0: a joint vector, 1: a 3-vector, 2: a mass, 3: a joint vector checked only (JointInputs has no qdd),
+        # 4: a sensor vector (ft, tendon_pos, tendon_tension) of the length the bundle needs
+        kinds = {"q": 0, "qd": 0, "tau": 0, "cur": 0, "qdd": 3, "load_mass": 2, "ft": 4, "tendon_pos": 4,
+                 "tendon_tension": 4}
         self._channel_kinds = tuple((c, kinds.get(c, 1)) for c in self.channels)
+        self._zero_q = None if self.has_q else np.zeros((1, self.dof))  # never read by a model without q
         self._refresh_fields()
         # Stateless estimators: samples of concurrent sessions on this bundle may be estimated together.
         self.batcher = None if self.estimator.stateful else state.acquire_batcher(self.bundle)
@@ -296,20 +312,32 @@ class StreamSession:
                 fields[name if name != "g" else "gravity"] = _vec3(value, name)
             elif kind == 2:
                 fields[name] = _mass(value)
+            elif kind == 4:
+                fields[name] = self._sensor(value, name)
             else:
                 finite_list(value, dof, name)
         flags = 0
-        qv = msg["q"]
-        for v, lo, hi in zip(qv, self._lower, self._upper, strict=True):
-            if v < lo or v > hi:
-                if self.policy == "refuse":
-                    q = fields["q"]
-                    raise self.limits.refuse(q, np.ones(1, dtype=bool))
-                flags = FLAG_JOINT_LIMIT
-                break
+        if self._zero_q is not None:
+            fields["q"] = self._zero_q
+        else:
+            qv = msg["q"]
+            for v, lo, hi in zip(qv, self._lower, self._upper, strict=True):
+                if v < lo or v > hi:
+                    if self.policy == "refuse":
+                        q = fields["q"]
+                        raise self.limits.refuse(q, np.ones(1, dtype=bool))
+                    flags = FLAG_JOINT_LIMIT
+                    break
         if t is not None:
             fields["t"] = np.array([float(t)])
         return _inputs(fields), flags, seq, t
+
+    def _sensor(self, value: Any, name: str) -> np.ndarray:
+        """A sensor vector of one sample ([k] numbers, finite, of the length the bundle needs) as [1, k]."""
+        if not isinstance(value, list):
+            raise InvalidField(name, f"expected a list of numbers, got {type(value).__name__}")
+        self.spec.check_width(name, len(value))
+        return np.array([finite_list(value, len(value), name)], dtype=np.float64)
 
     def finish(self, prepared: tuple[JointInputs, int, Any, Any], est: Any, row: int, t_recv: float, t1: float,
                t2: float) -> dict[str, Any]:

@@ -30,13 +30,19 @@ def estimate_locked(bundle: Any, inputs: JointInputs) -> Any:
     return fn(inputs) if fn is not None else bundle.estimator.estimate(inputs)
 
 
-def dry_run_inputs(robot: Robot) -> JointInputs:
-    """A harmless sample for the readiness dry run: mid-range joints (away from the zero pose), zero efforts."""
+def dry_run_inputs(robot: Robot, manifest: Any = None) -> JointInputs:
+    """A harmless sample for the readiness dry run: mid-range joints (away from the zero pose), zero efforts.
+
+    Also the other sensor channels the bundle reads (`service.bundles.load.dry_run_channels`: F/T, tendons).
+    """
+    from service.bundles.load import dry_run_channels
+
     lo, hi = robot.lower, robot.upper
     pattern = np.where(np.arange(robot.dof) % 2 == 0, 0.6, 0.4)
     q = np.where(np.isfinite(lo) & np.isfinite(hi) & (hi - lo < 100), lo + (hi - lo) * pattern, 0.3)
     zeros = np.zeros((1, robot.dof))
-    return JointInputs.build(robot, q[None, :], qd=zeros, tau=zeros, cur=zeros, t=[0.0])
+    return JointInputs.build(robot, q[None, :], qd=zeros, tau=zeros, cur=zeros, t=[0.0],
+                             **dry_run_channels(robot, manifest))
 
 
 class ServiceState:
@@ -125,7 +131,7 @@ class ServiceState:
         for robot in robots:
             try:
                 b = self.bundle(robot)
-                est = estimate_locked(b, dry_run_inputs(b.robot))
+                est = estimate_locked(b, dry_run_inputs(b.robot, b.manifest))
                 if est.wrench.shape != (1, 6) or not np.all(np.isfinite(est.wrench)):
                     raise NotReady(f"dry-run estimate of {robot} {b.version} gave {est.wrench!r}")
                 status[robot] = {"ok": True, "version": b.version, "kind": b.manifest.kind}

@@ -193,8 +193,10 @@ def naive_endpoint(state: Any) -> Any:
             t0 = time.perf_counter()
             try:
                 s = Sample.model_validate_json(text)
-                inputs = JointInputs.build(bundle.robot, s.q, qd=s.qd, tau=s.tau, cur=s.cur, gravity=s.g,
-                                           load_mass=s.load_mass, load_com=s.load_com, fap=s.fap)
+                q = s.q if s.q is not None else [0.0] * bundle.robot.dof  # a model without q never reads it
+                inputs = JointInputs.build(bundle.robot, q, qd=s.qd, tau=s.tau, cur=s.cur, gravity=s.g,
+                                           load_mass=s.load_mass, load_com=s.load_com, fap=s.fap, ft=s.ft,
+                                           tendon_pos=s.tendon_pos, tendon_tension=s.tendon_tension)
                 est = bundle.estimate(inputs)
                 answer = Answer(seq=s.seq, t=s.t, wrench=est.wrench[0].tolist(),
                                 sigma=None if est.sigma is None else est.sigma[0].tolist(), flags=est.flag_names(0),

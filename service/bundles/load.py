@@ -280,6 +280,10 @@ def _check_robot(bundle_dir: Path, manifest: Manifest, robot: Robot | None) -> t
 
     ref = manifest.robot
     if robot is None:
+        from service.estimators.sequence import tendon_robot
+
+        robot = tendon_robot(ref.id)  # type: ignore[assignment]  # a robot without a rigid-body description
+    if robot is None:
         if ref.id not in list_robot_ids():
             return [Check("robot", False, f"robot {ref.id!r} is not a shipped robot ({', '.join(list_robot_ids())});"
                                           " load a bundle for your own robot with load_bundle(dir, robot=...)")], None
@@ -449,8 +453,37 @@ def _check_networks(bundle_dir: Path, manifest: Manifest) -> list[Check]:
     return checks
 
 
+def dry_run_channels(robot: Any, manifest: Manifest | None = None) -> dict[str, Any]:
+    """The sensor channels a one-sample dry run feeds besides q/qd/tau/cur, as [1, k] arrays.
+
+    `ft`: an all-zero F/T reading where the robot has a wrist sensor or the bundle is a tool-gravity one.
+    `tendon_pos` / `tendon_tension` for a tendon-driven robot (`robot.n_tendons` > 0) or a bundle whose estimator
+    reads tendons: the middle of the bundle's `valid_ranges` for that channel when it has them, else zeros.
+    """
+    import numpy as np
+
+    out: dict[str, Any] = {}
+    kind = manifest.kind if manifest is not None else ""
+    if kind == "tool-gravity" or getattr(robot, "has_ft_sensor", False):
+        out["ft"] = np.zeros((1, 6))
+    ranges = manifest.valid_ranges if manifest is not None else {}
+    n_tendons = int(getattr(robot, "n_tendons", 0) or 0)
+    for channel in ("tendon_pos", "tendon_tension"):
+        values = ranges.get(channel)
+        if values and len(values) % 2 == 0:
+            half = len(values) // 2
+            out[channel] = 0.5 * (np.asarray(values[:half], dtype=float) + np.asarray(values[half:], dtype=float)
+                                  )[None, :]
+        elif n_tendons > 0 or kind == "sequence":
+            out[channel] = np.zeros((1, max(n_tendons, 4)))
+    return out
+
+
 def _dry_run(estimator: Estimator, robot: Robot, manifest: Manifest) -> Check:
-    """One estimate at a mid-range pose with zero torque/current: it must answer [1, 6] (finite unless warming up)."""
+    """One estimate at a mid-range pose with zero torque/current: it must answer [1, 6] (finite unless warming up).
+
+    Estimators reading other sensors get them too (`dry_run_channels`: F/T reading, tendon channels).
+    """
     import numpy as np
 
     from service.estimators.base import FLAG_WARMING_UP, JointInputs
@@ -462,10 +495,8 @@ def _dry_run(estimator: Estimator, robot: Robot, manifest: Manifest) -> Check:
         lo, hi = robot.lower, robot.upper
         q = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), 0.0)
     z = np.zeros(robot.dof)
-    # A tool-gravity estimator reads the wrist F/T sensor: give it an all-zero reading too.
-    ft = np.zeros(6) if manifest.kind == "tool-gravity" or robot.has_ft_sensor else None
     inputs = JointInputs.build(robot, q, qd=z, tau=z, cur=z, t=[0.0], load_mass=0.0, load_com=np.zeros(3),
-                               fap=np.zeros(3), ft=ft)
+                               fap=np.zeros(3), **dry_run_channels(robot, manifest))
     try:
         est = estimator.estimate(inputs)
     except WrenchError as exc:

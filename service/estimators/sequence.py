@@ -73,6 +73,8 @@ class TendonRobot:
     upper_limits: tuple[float, ...]
     sensing_mode: str = "tendon"
     has_ft_sensor: bool = False
+    n_tendons: int = 4
+    name: str = ""
 
     @property
     def dof(self) -> int:
@@ -102,7 +104,23 @@ def continuum_robot() -> TendonRobot:
     limit = float(np.radians(90.0))
     return TendonRobot(id=like.id, joint_names=("theta_x", "theta_y"), joint_types=tuple(like.joint_types),
                        description=json.dumps(desc, sort_keys=True), lower_limits=(-limit, -limit),
-                       upper_limits=(limit, limit))
+                       upper_limits=(limit, limit), n_tendons=like.n_tendons,
+                       name="tendon-driven continuum segment (seed 004 twin)")
+
+
+#: Robots without a rigid-body description that bundles and the registry resolve by id (not in service/robots).
+TENDON_ROBOTS = {"continuum": continuum_robot}
+_resolved: dict[str, TendonRobot] = {}
+
+
+def tendon_robot(robot_id: str) -> TendonRobot | None:
+    """The tendon robot of that id (the same object on every call), or None when the id is not one."""
+    make = TENDON_ROBOTS.get(robot_id)
+    if make is None:
+        return None
+    if robot_id not in _resolved:
+        _resolved[robot_id] = make()
+    return _resolved[robot_id]
 
 
 class SequenceBundleError(WrenchError):
@@ -204,6 +222,15 @@ class SequenceEstimator(Estimator):
 
     def feature_names(self) -> list[str]:
         return [f"{ch}_{col + 1}" for ch, col in self.inputs]
+
+    @property
+    def input_channels(self) -> tuple[str, ...]:
+        """The JointInputs channels every sample must carry (in feature order, each once)."""
+        return tuple(dict.fromkeys(ch for ch, _ in self.inputs))
+
+    def channel_width(self, channel: str) -> int:
+        """The least number of columns `channel` must have (its highest feature column + 1)."""
+        return 1 + max(col for ch, col in self.inputs if ch == channel)
 
     # --- estimator interface ------------------------------------------------------------------------------------
     def _estimate(self, inputs: JointInputs) -> WrenchEstimate:  # pragma: no cover - stateful: session() is used

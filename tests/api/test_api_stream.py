@@ -336,3 +336,155 @@ def test_slow_consumer_policy_on_the_real_endpoint(settings, registry, policy):
     else:
         closes = [m for m in sent if m["type"] == "websocket.close"]
         assert closes and closes[0]["code"] == 1008 and closes[0]["reason"].startswith("slow consumer")
+
+
+# --- sensor channels: the shipped continuum bundle (tendons, no q) and the lwr4 tool-gravity bundle (ft) ------------
+
+@pytest.fixture(scope="module")
+def sensor_registry(tmp_path_factory):
+    """A registry with the shipped continuum sequence bundle and the shipped lwr4 tool-gravity bundle."""
+    import shutil
+
+    from service.bundles.registry import EMBEDDED_ROOT
+
+    root = tmp_path_factory.mktemp("sensor-registry")
+    shutil.copytree(EMBEDDED_ROOT / "continuum", root / "continuum")
+    (root / "lwr4").mkdir()
+    shutil.copytree(EMBEDDED_ROOT / "lwr4" / "tool-gravity-1", root / "lwr4" / "tool-gravity-1")
+    (root / "lwr4" / "ACTIVE").write_text("tool-gravity-1\n")
+    return root
+
+
+@pytest.fixture
+def sensor_client(sensor_registry):
+    from fastapi.testclient import TestClient
+
+    from service.api.app import create_app
+    from service.api.settings import Settings
+    from service.bundles.registry import Registry
+
+    registry = Registry(sensor_registry, TOKEN)
+    settings = Settings(registry=sensor_registry, token=TOKEN, grpc_port=None)
+    with TestClient(create_app(settings, registry), raise_server_exceptions=False) as c:
+        yield c, registry
+
+
+@pytest.fixture(scope="module")
+def tendon_recording():
+    from service.sim.scenarios.continuum import generate
+
+    return generate(None, 8, 21, "")  # 8 s at 50 Hz: 400 samples, the window (50) fills and slides
+
+
+CONTINUUM_STREAM = "/v1/robots/continuum/stream"
+
+
+def test_continuum_stream_equals_the_offline_batch_run(sensor_client, tendon_recording):
+    """Issue 10 item 5: a WebSocket session of the shipped continuum bundle through the service answers, sample
+    by sample, what the offline batch run over the same recording answers (its window kept by the session)."""
+    client, registry = sensor_client
+    rec = tendon_recording
+    pos, ten = np.asarray(rec.tendon_pos), np.asarray(rec.tendon_tension)
+    with client.websocket_connect(CONTINUUM_STREAM) as ws:
+        info = hello(ws, rate_hz=50)  # no channels named: the bundle's (tendons, no q)
+        assert info["kind"] == "sequence" and info["frame"] == "tip" and info["stateful"] is True
+        assert info["channels"] == ["tendon_pos", "tendon_tension"]
+        answers = [ask(ws, {"seq": i, "t": float(rec.t[i]), "tendon_pos": pos[i].tolist(),
+                            "tendon_tension": ten[i].tolist()}) for i in range(rec.n_samples)]
+    assert all(a["type"] == "answer" for a in answers), answers[0]
+    b = registry.get("continuum")
+    offline = b.estimate(JointInputs.build(b.robot, np.zeros((rec.n_samples, 2)), tendon_pos=pos,
+                                           tendon_tension=ten))
+    streamed = np.array([a["wrench"] for a in answers])
+    np.testing.assert_allclose(streamed, offline.wrench, rtol=0, atol=1e-12)
+    assert [a["flags"] for a in answers] == [offline.flag_names(i) for i in range(rec.n_samples)]
+    window = b.manifest.settings["window"]
+    assert all("warming_up" in a["flags"] for a in answers[:window - 1])
+    assert not any("warming_up" in a["flags"] for a in answers[window:])
+    # The answers are forces (the model is trained), not constants: they follow the applied tip force.
+    truth = np.asarray(rec.wrench)[window:, :2]
+    assert np.sqrt(np.mean((streamed[window:, :2] - truth) ** 2)) < 0.5 * np.sqrt(np.mean(truth ** 2))
+    # The HTTP batch over the same recording: the same numbers again (one fresh session over the batch).
+    r = client.post("/v1/robots/continuum/wrench", json={"tendon_pos": pos.tolist(), "tendon_tension": ten.tolist()})
+    assert r.status_code == 200, r.text
+    np.testing.assert_allclose(np.array(r.json()["wrench"]), offline.wrench, rtol=0, atol=1e-12)
+
+
+def test_continuum_stream_reset_restarts_the_window(sensor_client, tendon_recording):
+    client, _ = sensor_client
+    rec = tendon_recording
+    msgs = [{"seq": i, "tendon_pos": np.asarray(rec.tendon_pos)[i].tolist(),
+             "tendon_tension": np.asarray(rec.tendon_tension)[i].tolist()} for i in range(60)]
+    with client.websocket_connect(CONTINUUM_STREAM) as ws:
+        hello(ws, channels=["tendon_pos", "tendon_tension"])
+        first = [ask(ws, m) for m in msgs]
+        assert ask(ws, {"type": "reset"})["type"] == "ack"
+        again = [ask(ws, m) for m in msgs]
+    assert [a["wrench"] for a in again] == [a["wrench"] for a in first]
+    assert "warming_up" in again[0]["flags"] and "warming_up" not in again[-1]["flags"]
+
+
+@pytest.mark.parametrize("msg, error, detail", [
+    ({"tendon_pos": [0.0] * 4}, "invalid_field", "tendon_tension: missing"),
+    ({"tendon_pos": [0.0] * 3, "tendon_tension": [6.0] * 4}, "shape_error", "tendon_pos: expected shape [4]"),
+    ({"tendon_pos": [0.0] * 4, "tendon_tension": [6.0, 6.0, "x", 6.0]}, "invalid_field", "tendon_tension"),
+    ({"tendon_pos": [0.0] * 4, "tendon_tension": [6.0, float("nan"), 6.0, 6.0]}, "non_finite_input",
+     "tendon_tension"),
+])
+def test_continuum_sample_errors_name_the_channel(sensor_client, msg, error, detail):
+    client, _ = sensor_client
+    with client.websocket_connect(CONTINUUM_STREAM) as ws:
+        hello(ws)
+        a = ask(ws, {"seq": 3, **msg})
+        assert a["type"] == "error" and a["seq"] == 3 and a["error"] == error, a
+        assert detail in a["detail"], a
+        ok = ask(ws, {"seq": 4, "tendon_pos": [0.0] * 4, "tendon_tension": [6.0] * 4})
+        assert ok["type"] == "answer"  # the session stays open
+
+
+def test_continuum_hello_without_the_tendons_is_refused(sensor_client):
+    client, _ = sensor_client
+    with client.websocket_connect(CONTINUUM_STREAM) as ws:
+        ws.send_text(json.dumps({"type": "hello", "channels": ["q", "tau"]}))
+        err = json.loads(ws.receive_text())
+        assert err["type"] == "error" and "tendon_pos, tendon_tension" in err["detail"], err
+        with pytest.raises(WebSocketDisconnect) as exc:
+            ws.receive_text()
+        assert exc.value.code == 4422
+
+
+def test_continuum_http_errors_name_the_channel(sensor_client):
+    client, _ = sensor_client
+    r = client.post("/v1/robots/continuum/wrench", json={"tendon_pos": [0.0] * 4})
+    assert r.status_code == 422 and r.json()["error"] == "invalid_field"
+    assert r.json()["detail"].startswith("tendon_tension: required by this model: tendon_pos, tendon_tension")
+    r = client.post("/v1/robots/continuum/wrench", json={"tendon_pos": [[0.0] * 4] * 3,
+                                                         "tendon_tension": [[6.0] * 4] * 2})
+    assert r.status_code == 422 and "tendon_tension" in r.json()["detail"], r.json()
+    r = client.post("/v1/robots/continuum/wrench", json={"tendon_pos": [0.0] * 5, "tendon_tension": [6.0] * 4})
+    assert r.status_code == 422 and r.json()["detail"].startswith("tendon_pos"), r.json()
+    one = client.post("/v1/robots/continuum/wrench", json={"tendon_pos": [0.0] * 4, "tendon_tension": [6.0] * 4})
+    assert one.status_code == 200 and one.json()["n_samples"] == 1 and len(one.json()["wrench"]) == 6
+    assert "warming_up" in one.json()["flags"]
+
+
+def test_tool_gravity_stream_with_ft_equals_the_batch(sensor_client):
+    """lwr4's tool-gravity bundle (issue 9) reads q and the F/T reading, no joint torques."""
+    client, registry = sensor_client
+    b = registry.get("lwr4")
+    rng = np.random.default_rng(3)
+    q = b.robot.random_configurations(20, rng, margin=0.1)
+    ft = rng.normal(scale=[5, 5, 5, 0.5, 0.5, 0.5], size=(20, 6))
+    with client.websocket_connect("/v1/robots/lwr4/stream") as ws:
+        info = hello(ws)
+        assert info["channels"] == ["q", "ft"] and info["kind"] == "tool-gravity"
+        answers = [ask(ws, {"seq": i, "q": q[i].tolist(), "ft": ft[i].tolist()}) for i in range(len(q))]
+        bad = ask(ws, {"seq": 99, "q": q[0].tolist(), "ft": ft[0, :5].tolist()})
+    assert bad["type"] == "error" and bad["error"] == "shape_error" and "ft" in bad["detail"], bad
+    offline = b.estimate(JointInputs.build(b.robot, q, ft=ft))
+    np.testing.assert_allclose(np.array([a["wrench"] for a in answers]), offline.wrench, rtol=0, atol=1e-12)
+    r = client.post("/v1/robots/lwr4/wrench", json={"q": q.tolist(), "ft": ft.tolist()})
+    assert r.status_code == 200, r.text
+    np.testing.assert_allclose(np.array(r.json()["wrench"]), offline.wrench, rtol=0, atol=1e-12)
+    r = client.post("/v1/robots/lwr4/wrench", json={"q": q[0].tolist(), "tau": [0.0] * 7})
+    assert r.status_code == 422 and r.json()["detail"].startswith("ft: required by this model: q, ft"), r.json()

@@ -274,8 +274,13 @@ async def start_grpc(state: Any, host: str, port: int) -> tuple[grpc.aio.Server,
     """Start the gRPC server on the running loop; returns it and the bound port (port 0 picks a free one)."""
     server = grpc.aio.server(options=[("grpc.so_reuseport", 0)])
     pb_grpc.add_WrenchServicer_to_server(WrenchServicer(state), server)
-    bound = server.add_insecure_port(f"{host}:{port}")
+    problem = (f"gRPC could not bind {host}:{port}: is another service (an earlier `wrench serve`) using the port? "
+               "Choose another with --grpc-port (or WRENCH_GRPC_PORT), or 0 for no gRPC server")
+    try:
+        bound = server.add_insecure_port(f"{host}:{port}")
+    except RuntimeError as exc:  # grpcio raises a RuntimeError that names neither the cause nor the fix
+        raise OSError(problem) from exc
     if bound == 0:
-        raise OSError(f"gRPC could not bind {host}:{port}")
+        raise OSError(problem)
     await server.start()
     return server, bound

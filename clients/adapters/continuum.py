@@ -10,7 +10,9 @@ anything for this robot: every answer is then invalid with the service's reason 
 model activated later is picked up), never a zero force.
 
 Safe behaviour: fresh up to 40 ms (two cycles), held and marked stale up to 100 ms, then invalid (tip force None,
-contact unknown, on_invalid="report"). Contact / collision levels: 0.2 / 1.5 N on f_x, f_y.
+contact unknown, on_invalid="report"). Answers flagged warming_up (the session's window is not yet full: its
+missing past is padded with the first sample) are not used: like seed 004, the estimator is active once a whole
+window (50 samples, 1 s) has been sent. Contact / collision levels: 0.2 / 1.5 N on f_x, f_y.
 """
 
 from __future__ import annotations
@@ -47,7 +49,8 @@ class ContinuumOutput(AdapterOutput):
 class ContinuumAdapter(Adapter[TendonState, ContinuumOutput]):
     robot_id = "continuum"
     rate_hz = 50.0
-    default_policy = SafePolicy(fresh_s=0.040, hold_s=0.100, on_invalid="report")
+    default_policy = SafePolicy(fresh_s=0.040, hold_s=0.100, on_invalid="report",
+                                distrust=frozenset({"warming_up"}))
     default_thresholds = ContactThresholds((0.2, 0.2, math.inf, math.inf, math.inf, math.inf),
                                            (1.5, 1.5, math.inf, math.inf, math.inf, math.inf))
     channels = ("tendon_pos", "tendon_tension")

@@ -137,6 +137,15 @@ class StreamSession:
         bad = [c for c in channels if c not in SAMPLE_CHANNELS]
         if bad:
             raise InvalidField("channels", f"unknown channel {bad[0]!r}; known: {', '.join(sorted(SAMPLE_CHANNELS))}")
+        robot = self.bundle.robot
+        has = {"ft": bool(getattr(robot, "has_ft_sensor", False)) or "ft" in spec.required,
+               "tendon_pos": bool(getattr(robot, "n_tendons", 0)) or "tendon_pos" in spec.required,
+               "tendon_tension": bool(getattr(robot, "n_tendons", 0)) or "tendon_tension" in spec.required}
+        absent = [c for c in channels if not has.get(c, True)]
+        if absent:
+            raise InvalidField("channels", f"robot {robot_id} does not measure {absent[0]!r} (no "
+                                           f"{'F/T sensor' if absent[0] == 'ft' else 'tendons'}) and its "
+                                           f"{self.bundle.manifest.kind} model does not read it")
         missing = [c for c in spec.required if c not in channels]
         if missing or (spec.one_of and not (set(spec.one_of) & set(channels))):
             what = "q and tau or cur" if spec.one_of and spec.required == ("q",) else spec.describe()

@@ -17,14 +17,18 @@ _RECORDINGS: dict[str, Any] = {}
 
 
 def copy_registry(dest: Path, active: dict[str, str] | None = None) -> Path:
-    """A copy of the shipped bundles with every robot's ACTIVE set to pfem-1 (or `active`'s version)."""
+    """A copy of the shipped bundles with every robot's ACTIVE set to pfem-1 (or `active`'s version).
+
+    A robot without a pfem-1 bundle (the continuum robot: a sequence model only) keeps its shipped ACTIVE.
+    """
     src = REPO / "models"
     for robot_dir in sorted(p for p in src.iterdir() if p.is_dir()):
         for version in robot_dir.iterdir():
             if version.is_dir() and (version / "manifest.json").exists():
                 shutil.copytree(version, dest / robot_dir.name / version.name)
         if (dest / robot_dir.name).exists():
-            (dest / robot_dir.name / "ACTIVE").write_text((active or {}).get(robot_dir.name, "pfem-1") + "\n")
+            default = "pfem-1" if (robot_dir / "pfem-1").is_dir() else (robot_dir / "ACTIVE").read_text().strip()
+            (dest / robot_dir.name / "ACTIVE").write_text((active or {}).get(robot_dir.name, default) + "\n")
     return dest
 
 

@@ -100,17 +100,41 @@ def test_every_robot_has_an_adapter():
         assert "Safe behaviour" in (__import__(cls.__module__, fromlist=["x"]).__doc__ or "")
 
 
-def test_continuum_degrades_clearly(service):
-    """The service has no continuum model (and its stream takes no tendon channels): invalid, with the reason."""
+def test_continuum_adapter_against_the_shipped_sequence_model(service):
+    """The continuum adapter streams tendons to the shipped `sequence` bundle: its answers are the offline batch
+    run over the samples the session received (the window lives in the service), warm-up answers are not used,
+    and once the window is full the tip force follows the applied one."""
+    from service.bundles.load import load_bundle
+    from service.estimators.base import JointInputs
+
     rec = recording("continuum")
     adapter = get_adapter("continuum")(service.url)
     outputs: list[AdapterOutput] = []
     with adapter:
-        run = drive(adapter, rec, 0.3, on_tick=lambda k, row, out: outputs.append(out))
-    assert outputs and all(o.status == "invalid" and o.wrench is None for o in outputs)
-    assert all(o.tip_force is None for o in outputs)  # type: ignore[attr-defined]
-    assert "continuum" in outputs[-1].reason and ("no model" in outputs[-1].reason or "tendon" in outputs[-1].reason)
-    assert run.summary()["step_max_us"] < 1e6 * adapter.period
+        assert adapter.info is not None, adapter.problem
+        assert adapter.info.robot == "continuum" and adapter.info.kind == "sequence"
+        run = drive(adapter, rec, 2.5, on_tick=lambda k, row, out: outputs.append(out))
+        time.sleep(0.1)
+    _check_outputs(outputs)
+    assert adapter.stats.rejected == 0, adapter._rejected
+    answered = {o.answered_seq: o for o in outputs if o.wrench is not None and o.answered_seq is not None}
+    assert answered, [o.reason for o in outputs[-3:]]
+    assert all(o.tip_force is not None and "warming_up" not in o.flags for o in answered.values())  # type: ignore[attr-defined]
+    bundle = load_bundle(service.registry / "continuum" / adapter.info.version)
+    window = bundle.manifest.settings["window"]  # answers to the first window - 1 samples: warming_up, unused
+    assert adapter.stats.distrusted >= window - 1 and min(answered) >= window, (adapter.stats, min(answered))
+    assert all(o.status == "invalid" for o in outputs if o.seq < window)
+    # The session's samples are seq 1, 2, ... (one per tick, in order): the offline batch over the same rows.
+    rows = np.asarray(run.rows)
+    pos, ten = np.asarray(rec.tendon_pos)[rows], np.asarray(rec.tendon_tension)[rows]
+    offline = bundle.estimate(JointInputs.build(bundle.robot, np.zeros((len(rows), 2)), tendon_pos=pos,
+                                                tendon_tension=ten))
+    seqs = sorted(answered)
+    got = np.array([answered[s].wrench.as_array() for s in seqs])
+    np.testing.assert_allclose(got, offline.wrench[np.array(seqs) - 1], rtol=1e-9, atol=1e-9)
+    assert all(answered[s].frame == "tip" for s in seqs)
+    truth = np.asarray(rec.wrench)[rows[np.array(seqs) - 1], :2]
+    assert np.sqrt(np.mean((got[:, :2] - truth) ** 2)) < 0.5 * max(np.sqrt(np.mean(truth ** 2)), 0.05)
 
 
 @pytest.mark.parametrize("transport", ["ws", "http"])

@@ -35,6 +35,13 @@ PRACTICAL_FRACTION = 0.02
 UNEXPLAINED_NOISE_FACTOR = 1.5
 UNEXPLAINED_FRACTION = 0.01
 PLOT_POINTS = 20_000
+#: Static recordings: the friction held at rest is level · approach · U with a settling fraction U recorded nowhere.
+#: If U is uniform in [0, 1] (the twin's model), its held mean is level / 2 and what no model of the recorded
+#: channels can predict has the variance held² / 3 per pose. A remainder whose excess over the noise floor stays
+#: within this factor of that variance is read as the settling fraction, not as an unexplained effect.
+SETTLING_TOLERANCE = 1.5
+#: Candidates of the friction held at rest (static recordings).
+HELD = ("coulomb", "load_friction")
 #: Effects whose parameters are physically non-negative (friction levels, play, hysteresis, stiffness).
 NONNEG_PARAMS = ("coulomb", "viscous", "stribeck", "load_friction", "backlash", "elasticity")
 
@@ -140,7 +147,8 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
     hold_rows = np.flatnonzero(prep.holdout)
     bd_after = breakdown(regions, after[hold_rows], hold_rows, prep.unit)
     t0 = lap("shrink", t0)
-    verdict = _verdict(prep, shrink, bd_after, named_effects)
+    settling = _settling(prep, sel.terms)
+    verdict = _verdict(prep, shrink, bd_after, named_effects, settling)
     ranking = [_rank_row(s, cands, prep) for s in sel.ranking]
     data: dict[str, Any] = {
         "robot": robot.id,
@@ -167,6 +175,15 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
                       "steps": sel.steps, "dropped": sel.dropped,
                       "twin_simulations": selector.twin.calls},
         "not_applicable": [{"effect": u.name, "reason": u.reason} for u in unavailable],
+        "not_identifiable": [] if settling is None else [{
+            "what": "the settling fraction of the friction held at rest",
+            "joints": [f"j{j + 1}" for j in np.flatnonzero(settling > 0)],
+            "expected_rms": np.sqrt(settling).tolist(), "unit": list(prep.unit),
+            "reason": "a drive that stops keeps some fraction of its friction level; that fraction changes from "
+                      "pose to pose and is in no recorded channel, so only its mean (held_j) is fitted. With a "
+                      "fraction uniform in [0, 1] what remains has the RMS |held| / sqrt(3) per joint "
+                      "(expected_rms); the shrink of a static recording with friction cannot exceed about 50 % "
+                      "at those joints"}],
         "candidate_notes": {c.name: c.notes for c in cands if c.notes},
         "shrink": shrink,
         "wrench": wrench,
@@ -306,8 +323,23 @@ def _rank_row(s: Any, cands: list[Any], prep: Prepared) -> dict[str, Any]:
     return row
 
 
+def _settling(prep: Prepared, terms: list[Term]) -> np.ndarray | None:
+    """Static recordings: the expected held-out variance per joint [n] the settling fraction leaves (see HELD).
+
+    held(row) is the named held friction's own contribution (channel unit); the variance held² / 3 assumes a
+    settling fraction uniform in [0, 1]. None when the recording moves or no held friction is named.
+    """
+    if not prep.static:
+        return None
+    held = [t for t in terms if t.cand.name in HELD and t.cand.direct is not None]
+    if not held:
+        return None
+    total = sum(t.cand.direct(np.where(t.mask, t.theta, 0.0), t.gridvals) for t in held)
+    return np.mean(np.asarray(total)[prep.holdout] ** 2, axis=0) / 3.0
+
+
 def _verdict(prep: Prepared, shrink: dict[str, Any], bd_after: dict[str, Any],
-             named: list[dict[str, Any]]) -> dict[str, Any]:
+             named: list[dict[str, Any]], settling: np.ndarray | None = None) -> dict[str, Any]:
     before = np.asarray(shrink["before_rms"])
     after = np.asarray(shrink["after_rms"])
     scale = np.maximum(np.sqrt(np.mean(prep.measured**2, axis=0)), 1e-300)
@@ -319,6 +351,11 @@ def _verdict(prep: Prepared, shrink: dict[str, Any], bd_after: dict[str, Any],
         above = np.ones_like(after, dtype=bool)
     excess = after**2 - (0.0 if noise is None else noise**2)
     big = excess > UNEXPLAINED_FRACTION * np.maximum(before**2, 1e-300)
+    settled = np.zeros(len(before), dtype=bool)
+    if settling is not None:
+        within = excess - SETTLING_TOLERANCE * settling <= UNEXPLAINED_FRACTION * np.maximum(before**2, 1e-300)
+        settled = above & big & ~tiny & within & (settling > 0)
+        big = big & ~settled
     flagged = np.flatnonzero(above & big & ~tiny)
     where = top_cells(bd_after)
     if np.all(tiny) or (noise is not None and np.all(before <= UNEXPLAINED_NOISE_FACTOR * noise) and not named):
@@ -339,11 +376,16 @@ def _verdict(prep: Prepared, shrink: dict[str, Any], bd_after: dict[str, Any],
         status = "explained" if named else "no gap"
         text = ("the named effects account for the gap down to the sensor floor" if named else
                 "the remaining gap is at the sensor floor")
+        if settled.any():
+            joints = ", ".join(f"j{j + 1}" for j in np.flatnonzero(settled))
+            text += (f" and, on {joints}, the settling fraction of the friction held at rest: what remains there is "
+                     f"within {SETTLING_TOLERANCE:g}x the variance a fraction uniform in [0, 1] leaves (not "
+                     "identifiable from the recorded channels, see not_identifiable)")
     if noise is None and status != "no gap":
         text += ". The noise floor is unknown (static recording, no datasheet resolution): compare the remainder " \
                 "with the sensor's noise"
     return {"status": status, "text": text, "joints": [f"j{j + 1}" for j in flagged],
-            "where": where}
+            "settling_joints": [f"j{j + 1}" for j in np.flatnonzero(settled)], "where": where}
 
 
 def _recording_info(prep: Prepared) -> dict[str, Any]:

@@ -146,7 +146,7 @@ def _print_selftest(result: dict) -> None:
 
     for key in ("top_ranked_right", "precision", "recall_detectable", "recall_all_hidden", "precision_lenient",
                 "recall_detectable_lenient", "params_within_10pct", "shrink_median", "shrink_ge_80pct",
-                "shrink_ge_80pct_deterministic",
+                "shrink_ge_80pct_raw", "shrink_ge_80pct_deterministic",
                 "unexplained_ool", "ool_no_false_effect"):
         summary.add_row(key, pct(s[key]))
     summary.add_row("hidden effects by status", str(s["hidden_status"]))

@@ -270,6 +270,10 @@ def _html(d: dict[str, Any], pngs: dict[str, bytes], plot_error: str) -> str:
         for u in d["not_applicable"]:
             parts.append(f"<li><b>{html.escape(u['effect'])}</b>: {html.escape(u['reason'])}</li>")
         parts.append("</ul>")
+    for u in d.get("not_identifiable", []):
+        parts.append(f"<p><b>Not identifiable: {html.escape(u['what'])}</b> ({', '.join(u['joints'])}): "
+                     f"{html.escape(u['reason'])}. Expected remainder RMS per joint: {_fmt(u['expected_rms'])} "
+                     f"{html.escape(u['unit'][0])}.</p>")
     parts.append("<h2>3. How far it shrinks</h2>")
     sh = d["shrink"]
     rows = [{"joint": f"j{k + 1}", "before": b, "after": a, "shrink": s, "unit": u}

@@ -114,6 +114,9 @@ class Case:
     params: list[dict[str, Any]] = field(default_factory=list)
     not_identified: list[str] = field(default_factory=list)
     shrink: float | None = None
+    #: Static friction: the shrink of the gap without its not-identifiable part (the random settling fraction).
+    shrink_identifiable: float | None = None
+    not_identifiable_share: float | None = None  # that part's share of the held-out squared gap
     seconds: float = 0.0
     error: str = ""
 
@@ -329,7 +332,14 @@ def run_case(index: int, rng: np.random.Generator, *, out_of_library: bool, hold
     if out_of_library:
         return case
     # Detectability of each hidden effect (truth-aware, for scoring only): its signature in the nominal residual.
-    case.status = detectability(real, robot, lib, floor, seed, case.static, draw.n)
+    case.status, random_part = _detectability(real, robot, lib, floor, seed, case.static, draw.n)
+    if random_part is not None and clean is not None:
+        u = random_part[hold]
+        before = clean[hold] - nominal[hold] - u
+        after = clean[hold] - pred[hold] - u
+        b = float(np.sqrt(np.mean(before**2)))
+        case.shrink_identifiable = 1.0 - float(np.sqrt(np.mean(after**2))) / b if b > 0 else None
+        case.not_identifiable_share = float(np.sum(u**2) / max(np.sum((clean[hold] - nominal[hold]) ** 2), 1e-300))
     detectable = [h.name for h in lib if case.status[h.name] == "detectable"]
     names = [h.name for h in lib]
     tp, fp, matched, groups = _match(names, case.found, _classes(robot, real))
@@ -402,7 +412,26 @@ def detectability(real: Recording, robot: Robot, lib: list[Effect], floor: list[
     the channel, is compared). The floor is the sensor noise std; in a static recording the part of the friction
     held at rest that its approach column cannot express (the random settling fraction) adds to it.
     """
+    return _detectability(real, robot, lib, floor, seed, static, n)[0]
+
+
+#: Friction laws whose static torque is the approach sign times a stiction fraction drawn per pose (the simulator's
+#: `friction_direction`): that fraction is in no recorded channel.
+SETTLING = ("coulomb", "stribeck", "load_friction")
+
+
+def _detectability(real: Recording, robot: Robot, lib: list[Effect], floor: list[Effect], seed: int,
+                   static: bool, n: int) -> tuple[dict[str, str], np.ndarray | None]:
+    """`detectability` and the not-identifiable part of the gap [N, n] (None when there is none).
+
+    Not identifiable: in a static recording, the friction held at rest is L_j(pose) · approach · U with the
+    settling fraction U random per pose and recorded nowhere; the best any model of the recorded channels can do
+    is its conditional mean. The part is the sum of the signatures of the SETTLING laws minus their least-squares
+    projection, per joint, onto [approach, approach · |tau_nominal|] (the level L = tau_c + mu |tau| of every such
+    law is in that span).
+    """
     from service.diagnosis.candidates import infer_approach
+    from service.diagnosis.data import prepare
 
     sigma2 = noise_std(robot, floor) ** 2
     full = _gap(_generate(robot, str(real.scenario), lib, seed, n), robot)
@@ -424,6 +453,20 @@ def detectability(real: Recording, robot: Robot, lib: list[Effect], floor: list[
                     fit[:, j] = a * (float(a @ s[:, j]) / den if den > 0 else 0.0)
                 explained[h.name] = fit
                 sigma2 = sigma2 + np.mean((s - fit) ** 2, axis=0)
+    random_part = None
+    settling = [sigs[h.name] for h in lib if h.name in SETTLING]
+    if static and settling:
+        S = np.sum(settling, axis=0)
+        approach = infer_approach(np.asarray(real.q))
+        tau = np.abs(prepare(real, robot).nominal_tau)
+        random_part = np.zeros_like(S)
+        for j in range(robot.dof):
+            X = np.column_stack([approach[:, j], approach[:, j] * tau[:, j]])
+            if not np.any(X):
+                random_part[:, j] = S[:, j]
+                continue
+            coef = np.linalg.lstsq(X, S[:, j], rcond=None)[0]
+            random_part[:, j] = S[:, j] - X @ coef
     sigma = np.sqrt(sigma2)
     for h in lib:
         if static and h.name in ("viscous", "time_shift"):
@@ -432,7 +475,7 @@ def detectability(real: Recording, robot: Robot, lib: list[Effect], floor: list[
         sig = explained.get(h.name, sigs[h.name])
         snr = np.sqrt(np.mean(sig**2, axis=0)) / np.maximum(sigma, 1e-12)
         out[h.name] = "detectable" if float(snr.max()) >= DETECTABLE_SNR else "below sensor floor"
-    return out
+    return out, random_part
 
 
 #: The sliding-friction level parameter of each friction law (per joint: key + "k").
@@ -511,12 +554,14 @@ def summarise(results: list[Case]) -> dict[str, Any]:
     tops = [c.top_right for c in lib if c.top_right is not None]
     params = [p for c in lib for p in c.params]
     within = [p["rel_error"] <= PARAM_TOLERANCE for p in params]
-    shrinks = [c.shrink for c in lib if c.shrink is not None and c.top_right is not None]
-    # Static recordings with friction: the settling fraction of the friction held at rest is random per pose, a
-    # part of the gap no model predicts.
-    held = {"coulomb", "stribeck", "load_friction", "backlash"}
-    det = [c.shrink for c in lib if c.shrink is not None and c.top_right is not None
-           and not (c.static and any(h.name in held for h in c.hidden))]
+    scored = [c for c in lib if c.shrink is not None and c.top_right is not None]
+    raw = [c.shrink for c in scored]
+    # Static recordings with friction: the settling fraction of the friction held at rest is random per pose and
+    # recorded nowhere, a part of the gap no model of the recorded channels predicts. Those cases are scored on the
+    # gap without that part (`shrink_identifiable`); the raw shrink is reported beside it.
+    shrinks = [c.shrink if c.shrink_identifiable is None else c.shrink_identifiable for c in scored]
+    det = [c.shrink for c in scored if c.shrink_identifiable is None]
+    settling = [c for c in scored if c.shrink_identifiable is not None]
     zero = [c for c in lib if not c.hidden]
     hidden_all = sum(len(c.hidden) for c in lib)
     status: dict[str, int] = {}
@@ -546,6 +591,10 @@ def summarise(results: list[Case]) -> dict[str, Any]:
         "shrink_median": float(np.median(shrinks)) if shrinks else None,
         "shrink_mean": float(np.mean(shrinks)) if shrinks else None,
         "shrink_ge_80pct": ratio(sum(s >= 0.8 for s in shrinks), len(shrinks)), "shrink_cases": len(shrinks),
+        "shrink_ge_80pct_raw": ratio(sum(s >= 0.8 for s in raw), len(raw)),
+        "shrink_median_raw": float(np.median(raw)) if raw else None,
+        "settling_cases": len(settling),
+        "settling_share_median": float(np.median([c.not_identifiable_share for c in settling])) if settling else None,
         "shrink_ge_80pct_deterministic": ratio(sum(s >= 0.8 for s in det), len(det)),
         "shrink_median_deterministic": float(np.median(det)) if det else None, "shrink_cases_deterministic": len(det),
         "unexplained_ool": ratio(sum(c.verdict == "unexplained" for c in ool), len(ool)),
@@ -574,9 +623,12 @@ def table_markdown(result: dict[str, Any]) -> str:
     add("precision / recall, lenient payload ≈ mass", s["precision_lenient"], None,
         f" / {pct(s['recall_detectable_lenient'])}")
     add("parameters within 10 % (where identified)", s["params_within_10pct"], 0.9, f" ({s['params_scored']} params)")
-    add("held-out gap shrink >= 80 % (cases)", s["shrink_ge_80pct"], 0.9,
+    add("held-out gap shrink >= 80 % (cases; identifiable part of the gap)", s["shrink_ge_80pct"], 0.9,
         f" (median {pct(s['shrink_median'])}, {s['shrink_cases']} cases)")
-    add("  ... without static friction (random settling fraction)", s["shrink_ge_80pct_deterministic"], 0.9,
+    add("  ... raw, with the settling fraction of static friction", s["shrink_ge_80pct_raw"], None,
+        f" (median {pct(s['shrink_median_raw'])}; {s['settling_cases']} static cases with friction, where the "
+        f"not-identifiable settling fraction is a median {pct(s['settling_share_median'])} of the squared gap)")
+    add("  ... cases without static friction", s["shrink_ge_80pct_deterministic"], 0.9,
         f" (median {pct(s['shrink_median_deterministic'])}, {s['shrink_cases_deterministic']} cases)")
     add("zero-effect cases with nothing named", None if not s["zero_effect_cases"] else
         s["zero_effect_clean"] / s["zero_effect_cases"], 1.0, f" ({s['zero_effect_cases']} cases)")
@@ -598,6 +650,8 @@ def table_markdown(result: dict[str, Any]) -> str:
         ok = sum(p["rel_error"] <= PARAM_TOLERANCE for p in c["params"])
         top = "–" if c["top_right"] is None else ("yes" if c["top_right"] else "no")
         shrink = "–" if c["shrink"] is None else f"{100 * c['shrink']:.0f} %"
+        if c.get("shrink_identifiable") is not None:
+            shrink += f" (identifiable part {100 * c['shrink_identifiable']:.0f} %)"
         lines_c = (f"| {c['index']} | {c['robot']} | {c['scenario']} | {hidden} | {named} | "
                    f"{c['tp']}/{c['fp']}/{c['fn']} | {top} | {ok}/{len(c['params'])} | {shrink} | "
                    f"{c['verdict'] or c['error'][:40]} |")

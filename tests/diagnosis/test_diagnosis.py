@@ -252,3 +252,40 @@ def test_hand_written_csv_without_any_metadata(iiwa7, tmp_path):
             assert data["verdict"]["status"] == "unexplained"
             time_cells = [c for c in data["remainder"]["breakdown"]["time"] if c["share"] > 0.5]
             assert time_cells, "the remainder should sit in the pushed episode"
+
+
+def test_static_friction_settling_fraction_is_reported_not_identifiable(iiwa7):
+    """Static poses: the friction held at rest is level · approach · U, U random per pose and recorded nowhere.
+
+    Only the mean is fitted (held = level / 2); the remainder U - 1/2 leaves RMS level / sqrt(12), so the shrink at
+    those joints is about 50 %, and the report says why instead of calling the remainder unexplained.
+    """
+    rec = get_scenarios()["random-wrench"].generate(iiwa7, 1500, 9, parse_effects(
+        "coulomb(j2=2.0,j4=1.2),noise(all=0.004)", iiwa7), lambda a, b: None)
+    report = diagnose(rec, iiwa7)
+    assert report.named == ["coulomb"]
+    ni = report.data["not_identifiable"]
+    assert len(ni) == 1 and ni[0]["joints"] == ["j2", "j4"]
+    expected = np.asarray(ni[0]["expected_rms"])
+    assert expected[[1, 3]] == pytest.approx(np.array([2.0, 1.2]) / np.sqrt(12.0), rel=0.15)
+    shrink = np.asarray(report.data["shrink"]["shrink"])
+    assert np.all((shrink[[1, 3]] > 0.35) & (shrink[[1, 3]] < 0.6))
+    assert report.verdict == "explained"
+    assert report.data["verdict"]["settling_joints"] == ["j2", "j4"]
+
+
+def test_selftest_scores_static_friction_on_its_identifiable_part(iiwa7):
+    """The selftest's not-identifiable part of a static Coulomb gap: level · approach · (U - 1/2), a quarter of
+    the squared gap (E[(U - 1/2)²] / E[U²] = (1/12) / (1/3))."""
+    from service.diagnosis.selftest import _detectability, _generate, _resim, noise_std
+
+    hidden = parse_effects("coulomb(j3=1.5)", iiwa7)
+    floor = parse_effects("noise(all=0.004)", iiwa7)
+    real = _generate(iiwa7, "random-wrench", hidden + floor, 5, 2000)
+    status, part = _detectability(real, iiwa7, hidden, floor, 5, True, 2000)
+    assert status == {"coulomb": "detectable"}
+    clean = _resim(real, iiwa7, hidden, 5, 2000)
+    gap = clean - _resim(real, iiwa7, [], 5, 2000)
+    assert np.sum(part[:, 2] ** 2) / np.sum(gap[:, 2] ** 2) == pytest.approx(0.25, abs=0.04)
+    assert np.allclose(part[:, [0, 1, 3, 4, 5, 6]], 0.0, atol=1e-9)
+    assert noise_std(iiwa7, floor)[2] == pytest.approx(0.004)

@@ -171,6 +171,19 @@ class WrenchEstimate:
     def n_samples(self) -> int:
         return int(self.wrench.shape[0])
 
+    @staticmethod
+    def unchecked(wrench: np.ndarray, frame: str, sigma: np.ndarray | None, flags: np.ndarray,
+                  singular_values: np.ndarray | None, weak_directions: np.ndarray | None,
+                  tau_ext: np.ndarray | None) -> WrenchEstimate:
+        """The estimate, built without the frozen dataclass's per-field __init__ (the per-sample hot path).
+
+        The caller guarantees what `__post_init__` would fix: flags is an int64 [N] array, N = wrench rows.
+        """
+        est = object.__new__(WrenchEstimate)
+        est.__dict__.update(wrench=wrench, frame=frame, sigma=sigma, flags=flags, singular_values=singular_values,
+                            weak_directions=weak_directions, tau_ext=tau_ext)
+        return est
+
     def flag_names(self, i: int) -> list[str]:
         return [name for bit, name in FLAG_NAMES.items() if int(self.flags[i]) & bit]
 

@@ -20,6 +20,31 @@ from service.physics.core import STANDARD_GRAVITY, Physics, as_joint_batch, as_v
 from service.robots.robot import Robot
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b over the last axis (length 3), broadcasting the others.
+
+    The same products and differences as `np.cross` (a_1 b_2 - a_2 b_1, a_2 b_0 - a_0 b_2, a_0 b_1 - a_1 b_0, so
+    bit-identical results) without its axis handling, which costs ~20 µs on small arrays.
+    """
+    return a[..., _NEXT] * b[..., _PREV] - a[..., _PREV] * b[..., _NEXT]
+
+
+_NEXT = np.array([1, 2, 0])
+_PREV = np.array([2, 0, 1])
+
+
+def payload_wrench(R: np.ndarray, gravity_base: np.ndarray, load_mass: np.ndarray,
+                   load_com: np.ndarray | None) -> np.ndarray:
+    """The wrench [N, 6] a payload's weight exerts on the flange, at its origin in its axes (N, N·m).
+
+    f = m R^T g, moment c × f, with R [N, 3, 3] the flange orientation in the base frame, g [N, 3] (m/s², base),
+    m [N] kg and c [N, 3] the CoM in the flange frame (m; None: at the flange origin).
+    """
+    f = load_mass[:, None] * np.einsum("nji,nj->ni", R, gravity_base)
+    com = np.zeros_like(f) if load_com is None else load_com
+    return np.concatenate([f, cross3(com, f)], axis=1)
+
+
 def payload_torque(phys: Physics, q: np.ndarray, gravity_base: np.ndarray, load_mass: np.ndarray | None,
                    load_com: np.ndarray | None) -> np.ndarray:
     """Joint torque (N·m) the actuators exert to hold a declared payload: J^T of the weight's wrench, negated.
@@ -29,11 +54,30 @@ def payload_torque(phys: Physics, q: np.ndarray, gravity_base: np.ndarray, load_
     """
     if load_mass is None or not np.any(load_mass):
         return np.zeros_like(q)
-    com = np.zeros((q.shape[0], 3)) if load_com is None else load_com
     R = phys.frame_pose(q, "flange")[:, :3, :3]
-    f = load_mass[:, None] * np.einsum("nji,nj->ni", R, gravity_base)
-    F = np.concatenate([f, np.cross(com, f)], axis=1)
+    F = payload_wrench(R, gravity_base, load_mass, load_com)
     return -phys.external_torque(q, F, "flange")
+
+
+def point_mass_torque(frames: np.ndarray, gravity_base: np.ndarray, weights_kg: np.ndarray,
+                      prismatic: np.ndarray) -> np.ndarray:
+    """Seed 000 eq. 21 (`PointMassGravity`) from joint frames already computed, vectorised over samples and joints.
+
+    tau_j = -g·(z_j × sum_{i>=j} w_i (p_{i+1} - o_j)) = -g·(z_j × (C_j - W_j o_j)) with W_j = sum_{i>=j} w_i and
+    C_j = sum_{i>=j} w_i p_{i+1}; a prismatic joint: -W_j g·z_j. frames [N, n+1, 4, 4] from the base frame
+    (joints 1..n, then the flange; m), gravity_base [N, 3] m/s² in base axes, weights kg; tau in N·m (N).
+    """
+    origins = frames[:, :, :3, 3]  # [N, n+1, 3]: o_1..o_n, then the flange
+    axes = frames[:, :-1, :3, 2]  # [N, n, 3]
+    w = np.asarray(weights_kg, dtype=float)
+    W = np.cumsum(w[::-1])[::-1]  # [n]
+    C = np.cumsum((w[None, :, None] * origins[:, 1:])[:, ::-1], axis=1)[:, ::-1]  # [N, n, 3]
+    lever = C - W[None, :, None] * origins[:, :-1]
+    revolute = -np.einsum("nk,njk->nj", gravity_base, cross3(axes, lever))
+    if not np.any(prismatic):
+        return revolute
+    linear = -W[None, :] * np.einsum("nk,njk->nj", gravity_base, axes)
+    return np.where(prismatic[None, :], linear, revolute)
 
 
 class GravityModel:
@@ -46,6 +90,13 @@ class GravityModel:
     def predict(self, q: np.ndarray, gravity_base: np.ndarray | None = None) -> np.ndarray:  # pragma: no cover
         raise NotImplementedError
 
+    def predict_unchecked(self, q: np.ndarray, gravity_base: np.ndarray) -> np.ndarray:
+        """`predict` for inputs already validated (the estimators' hot path; the same numbers as `predict`).
+
+        q [N, n] and gravity [N, 3], float64, finite.
+        """
+        return self.predict(q, gravity_base)
+
     def to_dict(self) -> dict[str, object]:
         return {"kind": self.kind}
 
@@ -57,6 +108,9 @@ class NominalGravity(GravityModel):
 
     def predict(self, q: np.ndarray, gravity_base: np.ndarray | None = None) -> np.ndarray:
         return self.physics.gravity_torque(q, gravity_base)
+
+    def predict_unchecked(self, q: np.ndarray, gravity_base: np.ndarray) -> np.ndarray:
+        return self.physics.gravity_torque(q, gravity_base, checked=False)
 
 
 @dataclass(frozen=True)
@@ -81,6 +135,7 @@ class PointMassGravity(GravityModel):
         super().__init__(robot)
         self.weights_kg = np.zeros(robot.dof) if weights_kg is None else np.asarray(weights_kg, dtype=float)
         self.fit_info: PointMassFit | None = None
+        self._prismatic = robot.is_prismatic
 
     def regressor(self, q: np.ndarray, gravity_base: np.ndarray | None = None) -> np.ndarray:
         """A(q, g) [N, n, n] with tau_0 = A w."""
@@ -127,7 +182,17 @@ class PointMassGravity(GravityModel):
         return self.fit_info
 
     def predict(self, q: np.ndarray, gravity_base: np.ndarray | None = None) -> np.ndarray:
-        return self.regressor(q, gravity_base) @ self.weights_kg
+        """tau_0 = A(q, g) w (N·m), evaluated without building A: `point_mass_torque` on the joint frames."""
+        q = as_joint_batch(q, self.robot.dof)
+        g = as_vector_batch(gravity_base, q.shape[0], 3, "gravity", STANDARD_GRAVITY)
+        return self.predict_unchecked(q, g)
+
+    def predict_unchecked(self, q: np.ndarray, gravity_base: np.ndarray) -> np.ndarray:
+        return self.from_frames(self.physics.joint_frames(q, checked=False), gravity_base)
+
+    def from_frames(self, frames: np.ndarray, gravity_base: np.ndarray) -> np.ndarray:
+        """tau_0 (N·m) from joint frames [N, n+1, 4, 4] already computed (`Physics.joint_frames`), g [N, 3]."""
+        return point_mass_torque(frames, gravity_base, self.weights_kg, self._prismatic)
 
     def to_dict(self) -> dict[str, object]:
         return {"kind": self.kind, "weights_kg": [float(w) for w in self.weights_kg]}

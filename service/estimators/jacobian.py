@@ -9,18 +9,41 @@ J is the flange Jacobian in flange axes, so F is the wrench at the flange origin
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
 from service.estimators.base import FLAG_NEAR_SINGULAR, Estimator, JointInputs, WrenchEstimate
-from service.estimators.gravity import GravityModel, NominalGravity, payload_torque
-from service.estimators.uncertainty import ConformalIntervals, pinv_row_norms
-from service.physics.core import Physics
+from service.estimators.gravity import GravityModel, NominalGravity, payload_wrench
+from service.estimators.uncertainty import ConformalIntervals
+from service.physics.core import STANDARD_GRAVITY, Physics, as_joint_batch, as_vector_batch
 from service.robots.robot import Robot
 
 #: Relative singular value of J (sigma_i / sigma_max) below which a wrench direction counts as unobservable.
 WEAK_DIRECTION_RATIO = 0.05
+
+try:  # the gufunc np.linalg.svd(full_matrices=True) runs, without its ~5 µs of Python checks per call
+    from numpy.linalg import _umath_linalg as _umath_linalg
+
+    _SVD_FULL: Any = _umath_linalg.svd_f
+except (ImportError, AttributeError):  # pragma: no cover - another numpy layout: the public function
+    _SVD_FULL = None
+
+
+def _svd_nonconvergence(err: Any, flag: Any) -> None:
+    raise np.linalg.LinAlgError("SVD did not converge")
+
+
+def svd_full(J: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """np.linalg.svd(J, full_matrices=True) for a float64 stack J [N, m, n]: the same LAPACK gufunc, same numbers.
+
+    Raises numpy's LinAlgError when LAPACK does not converge (a non-finite J), as np.linalg.svd does.
+    """
+    if _SVD_FULL is None or J.dtype != np.float64 or J.ndim < 2:  # pragma: no cover - fallback
+        return np.linalg.svd(J, full_matrices=True)
+    with np.errstate(call=_svd_nonconvergence, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        return _SVD_FULL(J, signature="d->ddd")
 
 
 def observability(J: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -29,14 +52,97 @@ def observability(J: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     J^T = V S U^T, so the columns of U are wrench directions (flange axes) and s how strongly each shows in the
     joint torques; pinv(J^T) = U S^-1 V^T.
     """
-    U, s, Vt = np.linalg.svd(J, full_matrices=True)
+    U, s, Vt = svd_full(np.asarray(J, dtype=float))
     if s.shape[1] < 6:  # fewer joints than wrench axes: the missing directions are unobservable
         s = np.concatenate([s, np.zeros((s.shape[0], 6 - s.shape[1]))], axis=1)
     return U, s, Vt
 
 
+class JacobianSolver:
+    """The SVD-basis solve of J^T F = tau_ext shared by the static estimators, one formula for every batch size.
+
+    For J [N, 6, n] = U S V^T: F = U diag(s / (s² + lambda²)) V^T tau_ext (lambda = 0: the pseudo-inverse; zero
+    gain where s = 0), flags FLAG_NEAR_SINGULAR where s_min / s_max < WEAK_DIRECTION_RATIO, and (with intervals)
+    the calibrated half-widths scale_a · (0.5 + 0.5 · rho_a / rho_ref_a), rho_a = |row a of the damped pinv(J^T)|
+    (`uncertainty.pinv_row_norms`, `ConformalIntervals.half_width`: the same operations, so the same numbers).
+    Every operation is per row (element-wise ufuncs and the same einsum contractions), so a sample answers the
+    same numbers alone or inside a batch.
+    """
+
+    def __init__(self, dof: int, damping: float = 0.0, intervals: ConformalIntervals | None = None):
+        self.dof = int(dof)
+        self.k = min(6, self.dof)
+        self.damping2 = float(damping) ** 2
+        self.intervals = intervals
+        if intervals is not None:
+            self._scale = np.asarray(intervals.scale, dtype=float)
+            self._rho_ref = np.asarray(intervals.rho_ref, dtype=float)
+
+    def solve(self, J: np.ndarray, tau_ext: np.ndarray,
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """(F [N, 6] N and N·m at the flange in flange axes, s [N, 6], U [N, 6, 6], flags [N] int64, sigma or None)."""
+        U, s, Vt = svd_full(J)
+        k = self.k
+        s = self._padded(s)
+        proj = np.einsum("nij,nj->ni", Vt[:, :k, :], tau_ext)  # V^T tau_ext, first k components
+        sk = s[:, :k]
+        gain = np.divide(sk, sk**2 + self.damping2, out=np.zeros_like(sk), where=sk > 0)
+        F = np.einsum("nij,nj->ni", U if k == 6 else U[:, :, :k], gain * proj)
+        return F, s, U, self._flags(s), self._sigma(U, gain)
+
+    def observe(self, J: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """The observability report alone: (s [N, 6], U [N, 6, 6], flags [N] int64, sigma or None)."""
+        U, s, _Vt = svd_full(J)
+        s = self._padded(s)
+        sk = s[:, :self.k]
+        gain = np.divide(sk, sk**2 + self.damping2, out=np.zeros_like(sk), where=sk > 0)
+        return s, U, self._flags(s), self._sigma(U, gain)
+
+    def _padded(self, s: np.ndarray) -> np.ndarray:
+        if self.k < 6:  # fewer joints than wrench axes: the missing directions are unobservable
+            return np.concatenate([s, np.zeros((s.shape[0], 6 - self.k))], axis=1)
+        return s
+
+    @staticmethod
+    def _flags(s: np.ndarray) -> np.ndarray:
+        # s is in descending order (LAPACK's), so the smallest ratio s_i / s_max is the last one.
+        weak = s[:, -1] / np.maximum(s[:, 0], 1e-300) < WEAK_DIRECTION_RATIO
+        return weak.astype(np.int64) * FLAG_NEAR_SINGULAR
+
+    def _sigma(self, U: np.ndarray, gain: np.ndarray) -> np.ndarray | None:
+        if self.intervals is None:
+            return None
+        if self.k < 6:
+            gain = np.concatenate([gain, np.zeros((gain.shape[0], 6 - self.k))], axis=1)
+        rho = np.sqrt(np.einsum("nij,nj->ni", U**2, gain**2))
+        return self._scale * (0.5 + 0.5 * rho / self._rho_ref)
+
+
+def single_sample(inputs: JointInputs, dof: int) -> bool:
+    """Whether `inputs` is one sample with the shapes the fast paths take as they are.
+
+    q [1, dof] float64 C-contiguous and gravity [1, 3] float64: what JointInputs.build and the API's parsers
+    produce.
+    """
+    q, g = inputs.q, inputs.gravity
+    return (type(q) is np.ndarray and q.shape == (1, dof) and q.dtype == np.float64 and q.flags.c_contiguous
+            and g is not None and type(g) is np.ndarray and g.shape == (1, 3) and g.dtype == np.float64)
+
+
+def all_finite(x: np.ndarray) -> bool:
+    """Cheap finiteness test of a small array (its squared norm; an overflow counts as not finite)."""
+    return math.isfinite(np.vdot(x, x))
+
+
 class JacobianEstimator(Estimator):
-    """PFEM (damping = 0) or damped least squares (damping = lambda, in the units of J's singular values)."""
+    """PFEM (damping = 0) or damped least squares (damping = lambda, in the units of J's singular values).
+
+    One sample (the streaming case) takes a fast path: no re-validation of arrays the caller already validated
+    (`single_sample`), one Pinocchio pass for g(q) and J, the SVD gufunc called directly, the estimate built without
+    the dataclass __init__. A batch is validated once and then runs the same per-row operations, so a sample
+    answers bit-identical numbers alone, in a batch, over HTTP or in a stream. A non-finite intermediate sends
+    the sample to the general path, which names the bad input.
+    """
 
     kind = "jacobian"
 
@@ -47,10 +153,40 @@ class JacobianEstimator(Estimator):
         self.gravity = gravity or NominalGravity(robot)
         self.damping = float(damping)
         self.intervals = intervals
+        self.solver = JacobianSolver(robot.dof, self.damping, intervals)
+        # The nominal model of this robot: g(q) and J from one pass over the estimator's own Pinocchio copy.
+        self._fused = type(self.gravity) is NominalGravity and self.gravity.robot is robot
 
     @property
     def name(self) -> str:
         return "pfem" if self.damping == 0 else f"dls(lambda={self.damping:g})"
+
+    def _statics(self, q: np.ndarray, g: np.ndarray, load_mass: np.ndarray | None,
+                 load_com: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """(tau_0 + tau_payload [N, n] N·m, flange Jacobian J [N, 6, n] in flange axes) for validated q, g [N, 3]."""
+        phys = self.physics
+        payload = load_mass is not None and bool(load_mass.any())
+        if self._fused:
+            if payload:
+                tau0, J, T = phys.gravity_jacobian_pose(q, g, "flange", "local", checked=False)
+            else:
+                tau0, J = phys.gravity_and_jacobian(q, g, "flange", "local", checked=False)
+        else:
+            tau0 = self.gravity.predict_unchecked(q, g)
+            J = phys.jacobian(q, "flange", "local", checked=False)
+            if payload:
+                T = phys.frame_pose(q, "flange")
+        if payload:
+            # gravity.payload_torque with this call's pose and J: tau = -J^T (m R^T g, c × m R^T g).
+            assert load_mass is not None
+            F = payload_wrench(T[:, :3, :3], g, load_mass, load_com)
+            tau0 = tau0 - np.einsum("nij,ni->nj", J, F)
+        return tau0, J
+
+    def _validated(self, inputs: JointInputs) -> tuple[np.ndarray, np.ndarray]:
+        q = as_joint_batch(inputs.q, self.robot.dof, "q")
+        g = np.asarray(as_vector_batch(inputs.gravity, q.shape[0], 3, "gravity", STANDARD_GRAVITY))
+        return q, g
 
     def tau_delta(self, inputs: JointInputs) -> np.ndarray:
         """tau_delta = tau - tau_0(q, g) - tau_payload (N·m): the joint torque the contact causes, negated.
@@ -58,32 +194,30 @@ class JacobianEstimator(Estimator):
         Motor-current robots may send `cur` instead of `tau` (converted with K_T·gear).
         """
         tau = inputs.joint_torque(self.robot, self.kind)
-        assert inputs.gravity is not None
-        tau0 = self.gravity.predict(inputs.q, inputs.gravity)
-        tau0 = tau0 + payload_torque(self.physics, inputs.q, inputs.gravity, inputs.load_mass, inputs.load_com)
+        q, g = self._validated(inputs)
+        tau0, _ = self._statics(q, g, inputs.load_mass, inputs.load_com)
         return tau - tau0
 
-    def _estimate(self, inputs: JointInputs) -> WrenchEstimate:
-        tau_delta = self.tau_delta(inputs)
-        J = self.physics.jacobian(inputs.q, "flange", "local")
-        U, s, Vt = observability(J)
+    def _answer(self, tau_delta: np.ndarray, J: np.ndarray) -> WrenchEstimate:
         tau_ext = -tau_delta
-        n = self.robot.dof
-        k = min(6, n)
-        # Solve in the SVD basis: F = U diag(s / (s² + lambda²)) V^T tau_ext (lambda = 0: the pseudo-inverse).
-        proj = np.einsum("nij,nj->ni", Vt[:, :k, :], tau_ext)  # V^T tau_ext, first k components
-        sk = s[:, :k]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            gain = sk / (sk**2 + self.damping**2)
-        gain = np.where(sk > 0, gain, 0.0)
-        F = np.einsum("nij,nj->ni", U[:, :, :k], gain * proj)
-        ratio = s / np.maximum(s[:, :1], 1e-300)
-        flags = np.where(ratio.min(axis=1) < WEAK_DIRECTION_RATIO, FLAG_NEAR_SINGULAR, 0).astype(np.int64)
-        sigma = None
-        if self.intervals is not None:
-            sigma = self.intervals.half_width(pinv_row_norms(U, s, self.damping))
-        return WrenchEstimate(wrench=F, frame="flange", sigma=sigma, flags=flags, singular_values=s,
-                              weak_directions=U, tau_ext=tau_ext)
+        F, s, U, flags, sigma = self.solver.solve(J, tau_ext)
+        return WrenchEstimate.unchecked(F, "flange", sigma, flags, s, U, tau_ext)
+
+    def _estimate(self, inputs: JointInputs) -> WrenchEstimate:
+        tau = inputs.joint_torque(self.robot, self.kind)
+        if single_sample(inputs, self.robot.dof):
+            tau0, J = self._statics(inputs.q, inputs.gravity, inputs.load_mass, inputs.load_com)  # type: ignore[arg-type]
+            tau_delta = tau - tau0
+            if all_finite(tau_delta):  # else: a non-finite q, gravity or tau, for the general path to name
+                return self._answer(tau_delta, J)
+        return self.estimate_general(inputs)
+
+    def estimate_general(self, inputs: JointInputs) -> WrenchEstimate:
+        """The batch path (any N): inputs validated once, then the per-row operations of the fast path."""
+        tau = inputs.joint_torque(self.robot, self.kind)
+        q, g = self._validated(inputs)
+        tau0, J = self._statics(q, g, inputs.load_mass, inputs.load_com)
+        return self._answer(tau - tau0, J)
 
     def describe(self) -> dict[str, Any]:
         return super().describe() | {"name": self.name, "damping": self.damping, "gravity": self.gravity.kind}

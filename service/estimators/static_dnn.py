@@ -22,13 +22,29 @@ import onnxruntime as ort
 import pinocchio as pin
 
 from service.errors import WrenchError
-from service.estimators.base import FLAG_NEAR_SINGULAR, FLAG_OUT_OF_RANGE, Estimator, JointInputs, WrenchEstimate
-from service.estimators.gravity import GravityModel, NominalGravity, PointMassGravity, gravity_model_from_dict
-from service.estimators.jacobian import WEAK_DIRECTION_RATIO, observability
-from service.estimators.uncertainty import ConformalIntervals, pinv_row_norms
-from service.physics.core import Physics
-from service.physics.features import static_feature_spec, static_features
+from service.estimators.base import FLAG_OUT_OF_RANGE, Estimator, JointInputs, WrenchEstimate
+from service.estimators.gravity import (
+    GravityModel,
+    NominalGravity,
+    PointMassGravity,
+    gravity_model_from_dict,
+    payload_wrench,
+    point_mass_torque,
+)
+from service.estimators.jacobian import JacobianSolver, all_finite, single_sample
+from service.estimators.uncertainty import ConformalIntervals
+from service.physics.core import STANDARD_GRAVITY, Physics, as_joint_batch, as_vector_batch
+from service.physics.features import static_feature_spec
 from service.robots.robot import Robot
+
+try:  # the gufunc np.linalg.inv runs, without its Python checks (same LAPACK call, same numbers)
+    from numpy.linalg import _umath_linalg as _umath_linalg
+
+    _INV: Any = _umath_linalg.inv
+except (ImportError, AttributeError):  # pragma: no cover - another numpy layout: the public function
+    _INV = None
+
+__all__ = ["BundleMismatch", "StaticDNNEstimator", "from_manifest", "make_session", "point_mass_torque"]
 
 #: Input channels whose training range a bundle may record (valid_ranges keys), in the order they are checked.
 RANGE_CHANNELS = ("q", "tau_delta", "fap")
@@ -52,24 +68,32 @@ def make_session(model: str | Path | bytes, threads: int = 1) -> ort.InferenceSe
     return ort.InferenceSession(src, sess_options=opts, providers=["CPUExecutionProvider"])
 
 
-def point_mass_torque(frames: np.ndarray, gravity_base: np.ndarray, weights_kg: np.ndarray,
-                      prismatic: np.ndarray) -> np.ndarray:
-    """`PointMassGravity.predict` (seed 000 eq. 21) from joint frames already computed, vectorised over joints.
+def _singular(err: Any, flag: Any) -> None:
+    raise np.linalg.LinAlgError("Singular matrix")
 
-    tau_j = -g·(z_j × sum_{i>=j} w_i (p_{i+1} - o_j)) = -g·(z_j × (C_j - W_j o_j)) with W_j = sum_{i>=j} w_i and
-    C_j = sum_{i>=j} w_i p_{i+1}; a prismatic joint: -W_j g·z_j. frames [N, n+1, 4, 4] from the base frame.
+
+def _inv(a: np.ndarray) -> np.ndarray:
+    """np.linalg.inv of a float64 stack [N, m, m] (the same gufunc; LinAlgError on a singular matrix)."""
+    if _INV is None:  # pragma: no cover
+        return np.linalg.inv(a)
+    with np.errstate(call=_singular, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        return _INV(a, signature="d->d")
+
+
+def eq25_features(q: np.ndarray, tau_delta: np.ndarray, r_com: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """`service.physics.features.static_features` on validated arrays, without re-validating them.
+
+    The same operations, so the same numbers: training and serving features agree bit for bit.
+
+    q, tau_delta [N, n], r_com [N, 3] (m, flange frame), frames [N, n+1, 4, 4] (`Physics.joint_frames`).
     """
-    origins = frames[:, :, :3, 3]  # [N, n+1, 3]: o_1..o_n, then the flange
-    axes = frames[:, :-1, :3, 2]  # [N, n, 3]
-    w = np.asarray(weights_kg, dtype=float)
-    W = np.cumsum(w[::-1])[::-1]  # [n]
-    C = np.cumsum((w[None, :, None] * origins[:, 1:])[:, ::-1], axis=1)[:, ::-1]  # [N, n, 3]
-    lever = C - W[None, :, None] * origins[:, :-1]
-    revolute = -np.einsum("nk,njk->nj", gravity_base, np.cross(axes, lever))
-    if not np.any(prismatic):
-        return revolute
-    linear = -W[None, :] * np.einsum("nk,njk->nj", gravity_base, axes)
-    return np.where(prismatic[None, :], linear, revolute)
+    N, n = q.shape
+    T_flange_inv = _inv(frames[:, n])  # ^E T_0
+    T_in_flange = np.einsum("nij,nkjl->nkil", T_flange_inv, frames[:, :n])  # ^E T_i, [N, n, 4, 4]
+    rot = T_in_flange[:, :, :3, :3].reshape(N, n, 9)
+    trans = T_in_flange[:, :, :3, 3]
+    poses = np.concatenate([rot, trans], axis=2).reshape(N, 12 * n)
+    return np.concatenate([q, tau_delta, poses, r_com], axis=1)
 
 
 class StaticDNNEstimator(Estimator):
@@ -112,6 +136,19 @@ class StaticDNNEstimator(Estimator):
         self._prismatic = robot.is_prismatic
         self._fid = self.physics.flange_id
         self._ref = pin.ReferenceFrame.LOCAL
+        self.solver = JacobianSolver(robot.dof, 0.0, intervals)
+        # The range-checked channels are columns of the feature row (q, tau_delta, then r_com = fap or 0 last).
+        n, cols, lo, hi = robot.dof, [], [], []
+        offsets = {"q": 0, "tau_delta": n, "fap": self.spec.size - 3}
+        for key in RANGE_CHANNELS:
+            if key in self.valid_ranges:
+                width = 3 if key == "fap" else n
+                cols += list(range(offsets[key], offsets[key] + width))
+                lo.append(self.valid_ranges[key][0])
+                hi.append(self.valid_ranges[key][1])
+        self._range_cols = np.array(cols, dtype=np.intp)
+        self._range_lo = np.concatenate(lo) if lo else np.zeros(0)
+        self._range_hi = np.concatenate(hi) if hi else np.zeros(0)
         # Input buffers for small batches (the streaming case): no allocation per call for the float32 copy;
         # one set per thread (Physics is per thread too), so concurrent requests never share a buffer.
         self._local = threading.local()
@@ -153,44 +190,56 @@ class StaticDNNEstimator(Estimator):
         """Joint frames [N, n+1, 4, 4] and the flange Jacobian [N, 6, n] from one Pinocchio pass per sample.
 
         Frames: joints 1..n then the flange, in the base frame (`Physics.joint_frames`); J in flange axes
-        (`Physics.jacobian(q, "flange", "local")`).
+        (`Physics.jacobian(q, "flange", "local")`). q: [N, n] float64 (validated by the caller).
         """
         model, data, fid, ref = self.physics.model, self.physics.data, self._fid, self._ref
         N, n = q.shape
         frames = np.empty((N, n + 1, 4, 4))
         J = np.empty((N, 6, n))
+        oMi = data.oMi
         for i in range(N):
             pin.computeJointJacobians(model, data, q[i])  # forward kinematics included
+            fr = frames[i]
             for j in range(1, n + 1):
-                frames[i, j - 1] = data.oMi[j].homogeneous
-            frames[i, n] = pin.updateFramePlacement(model, data, fid).homogeneous
+                fr[j - 1] = oMi[j].homogeneous
+            fr[n] = pin.updateFramePlacement(model, data, fid).homogeneous
             J[i] = pin.getFrameJacobian(model, data, fid, ref)
         return frames, J
 
-    def tau0(self, inputs: JointInputs, frames: np.ndarray, J: np.ndarray) -> np.ndarray:
-        """tau_0 = gravity model + declared payload (N·m), reusing the frames and Jacobian of this call."""
-        assert inputs.gravity is not None
-        g = inputs.gravity
+    def _tau0(self, q: np.ndarray, g: np.ndarray, load_mass: np.ndarray | None, load_com: np.ndarray | None,
+              frames: np.ndarray, J: np.ndarray) -> np.ndarray:
+        """tau_0 = gravity model + declared payload (N·m) for validated q [N, n], g [N, 3], reusing frames and J."""
         if isinstance(self.gravity, PointMassGravity):
             tau0 = point_mass_torque(frames, g, self.gravity.weights_kg, self._prismatic)
         else:
-            tau0 = self.gravity.predict(inputs.q, g)
-        if inputs.load_mass is not None and np.any(inputs.load_mass):
+            tau0 = self.gravity.predict_unchecked(q, g)
+        if load_mass is not None and load_mass.any():
             # payload_torque with this call's R and J: F = (m R^T g, c × m R^T g), tau = -J^T F.
-            R = frames[:, -1, :3, :3]
-            f = inputs.load_mass[:, None] * np.einsum("nji,nj->ni", R, g)
-            com = np.zeros_like(f) if inputs.load_com is None else inputs.load_com
-            F = np.concatenate([f, np.cross(com, f)], axis=1)
+            F = payload_wrench(frames[:, -1, :3, :3], g, load_mass, load_com)
             tau0 = tau0 - np.einsum("nij,ni->nj", J, F)
         return tau0
+
+    def tau0(self, inputs: JointInputs, frames: np.ndarray, J: np.ndarray) -> np.ndarray:
+        """tau_0 = gravity model + declared payload (N·m), reusing the frames and Jacobian of this call."""
+        q, g, _ = self._validated(inputs)
+        return self._tau0(q, g, inputs.load_mass, inputs.load_com, frames, J)
+
+    def _validated(self, inputs: JointInputs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """q [N, n], gravity [N, 3] and r_com [N, 3] (fap, zero when absent), checked once for the batch."""
+        q = as_joint_batch(inputs.q, self.robot.dof, "q")
+        N = q.shape[0]
+        g = np.asarray(as_vector_batch(inputs.gravity, N, 3, "gravity", STANDARD_GRAVITY))
+        r_com = np.zeros((N, 3)) if inputs.fap is None else np.asarray(as_vector_batch(inputs.fap, N, 3, "fap"))
+        return q, g, r_com
 
     def features(self, inputs: JointInputs) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(eq. 25 features [N, 14 n + 3], tau_delta [N, n], frames, J) of a batch."""
         tau = inputs.joint_torque(self.robot, self.kind)  # tau, or K_T·gear·cur on a motor-current robot
-        frames, J = self.kinematics(inputs.q)
-        tau_delta = tau - self.tau0(inputs, frames, J)
-        X = static_features(self.physics, inputs.q, tau_delta, inputs.fap, frames=frames)
-        return X, tau_delta, frames, J
+        q, g, r_com = self._validated(inputs)
+        tau_delta = as_joint_batch(tau, self.robot.dof, "tau")  # as static_features checks it
+        frames, J = self.kinematics(q)
+        tau_delta = tau_delta - self._tau0(q, g, inputs.load_mass, inputs.load_com, frames, J)
+        return eq25_features(q, tau_delta, r_com, frames), tau_delta, frames, J
 
     def network(self, X: np.ndarray) -> np.ndarray:
         """De-normalised network output [N, 6] for raw eq. 25 feature rows X [N, 14 n + 3] (float64)."""
@@ -207,6 +256,11 @@ class StaticDNNEstimator(Estimator):
         y = self.ort.run([self.output_name], {self.input_name: buf})[0]
         return y.astype(np.float64) * self.y_std + self.y_mean
 
+    def _out_of_range(self, X: np.ndarray) -> np.ndarray:
+        """[N] bool: a range-checked channel (q, tau_delta, fap: columns of X) outside the training range."""
+        v = X[:, self._range_cols]
+        return ((v < self._range_lo) | (v > self._range_hi)).any(axis=1)
+
     def out_of_range(self, inputs: JointInputs, tau_delta: np.ndarray) -> np.ndarray:
         flags = np.zeros(inputs.n_samples, dtype=bool)
         values = {"q": inputs.q, "tau_delta": tau_delta, "fap": inputs.fap}
@@ -217,17 +271,39 @@ class StaticDNNEstimator(Estimator):
             flags |= np.any((v < lo) | (v > hi), axis=1)
         return flags
 
-    def _estimate(self, inputs: JointInputs) -> WrenchEstimate:
-        X, tau_delta, _frames, J = self.features(inputs)
+    def _answer(self, X: np.ndarray, tau_delta: np.ndarray, J: np.ndarray) -> WrenchEstimate:
         wrench = self.network(X)
-        U, s, _Vt = observability(J)
-        ratio = s / np.maximum(s[:, :1], 1e-300)
-        flags = np.where(ratio.min(axis=1) < WEAK_DIRECTION_RATIO, FLAG_NEAR_SINGULAR, 0).astype(np.int64)
+        s, U, flags, sigma = self.solver.observe(J)
         if self.valid_ranges:
-            flags |= np.where(self.out_of_range(inputs, tau_delta), FLAG_OUT_OF_RANGE, 0)
-        sigma = None if self.intervals is None else self.intervals.half_width(pinv_row_norms(U, s))
-        return WrenchEstimate(wrench=wrench, frame="flange", sigma=sigma, flags=flags, singular_values=s,
-                              weak_directions=U, tau_ext=-tau_delta)
+            flags |= self._out_of_range(X).astype(np.int64) * FLAG_OUT_OF_RANGE
+        return WrenchEstimate.unchecked(wrench, "flange", sigma, flags, s, U, -tau_delta)
+
+    def _estimate(self, inputs: JointInputs) -> WrenchEstimate:
+        """One sample: the fast path (validated arrays taken as they are, see `jacobian.single_sample`).
+
+        A batch, or a sample with a non-finite feature: `estimate_general`. Both run the same per-row operations.
+        """
+        fap = inputs.fap
+        one_fap = fap is None or (type(fap) is np.ndarray and fap.shape == (1, 3))
+        if one_fap and single_sample(inputs, self.robot.dof):
+            q, g = inputs.q, inputs.gravity
+            assert g is not None
+            tau = inputs.joint_torque(self.robot, self.kind)
+            frames, J = self.kinematics(q)
+            tau_delta = tau - self._tau0(q, g, inputs.load_mass, inputs.load_com, frames, J)
+            X = eq25_features(q, tau_delta, self._zero_fap if fap is None else fap, frames)
+            if all_finite(X):  # else: a non-finite input, for the general path to name
+                return self._answer(X, tau_delta, J)
+        return self.estimate_general(inputs)
+
+    def estimate_general(self, inputs: JointInputs) -> WrenchEstimate:
+        """The batch path (any N): inputs validated once, then the per-row operations of the fast path."""
+        X, tau_delta, _frames, J = self.features(inputs)
+        return self._answer(X, tau_delta, J)
+
+    @property
+    def _zero_fap(self) -> np.ndarray:
+        return _ZERO_FAP
 
     def describe(self) -> dict[str, Any]:
         return super().describe() | {
@@ -235,6 +311,10 @@ class StaticDNNEstimator(Estimator):
             "n_features": self.spec.size, "intervals": self.intervals is not None,
             "valid_ranges": sorted(self.valid_ranges),
         }
+
+
+_ZERO_FAP = np.zeros((1, 3))
+_ZERO_FAP.flags.writeable = False
 
 
 def _pair(spec: Any, what: str) -> tuple[np.ndarray, np.ndarray]:

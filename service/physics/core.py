@@ -63,14 +63,19 @@ def as_vector_batch(x: np.ndarray | list[float] | None, n_samples: int, width: i
 
 
 class _ThreadState:
-    """One thread's Pinocchio model copy, data and current gravity: methods mutate all three."""
+    """One thread's Pinocchio model copy, data and current gravity: methods mutate all three.
 
-    __slots__ = ("model", "data", "gravity")
+    `gravity_key` is the current gravity as a list of floats: comparing it with `g.tolist()` is the cheap test of
+    whether a sample's gravity differs from the model's (same semantics as `np.array_equal`).
+    """
+
+    __slots__ = ("model", "data", "gravity", "gravity_key")
 
     def __init__(self, model: pin.Model):
         self.model = model.copy()
         self.data = self.model.createData()
         self.gravity = STANDARD_GRAVITY.copy()
+        self.gravity_key = self.gravity.tolist()
         self.model.gravity.linear = self.gravity
 
 
@@ -113,16 +118,39 @@ class Physics:
             raise ShapeError(f"frame {frame!r} (known: flange, tool, {', '.join(names[:8])}...)", "a frame name", ())
         return self.model.getFrameId(frame)
 
-    def _set_gravity(self, g: np.ndarray) -> None:
-        st = self._state()
-        if not np.array_equal(g, st.gravity):
+    def _set_gravity(self, g: np.ndarray, st: _ThreadState | None = None) -> None:
+        st = self._state() if st is None else st
+        key = g.tolist()
+        if key != st.gravity_key:
             st.gravity = np.array(g, dtype=float)
+            st.gravity_key = st.gravity.tolist()
             st.model.gravity.linear = st.gravity
 
+    def _gravity_setter(self, g: np.ndarray) -> tuple[_ThreadState, bool]:
+        """(thread state, whether gravity varies over the batch g [N, 3]); a constant gravity is set here, once."""
+        st = self._state()
+        if g.shape[0] == 0:
+            return st, False
+        if g.shape[0] == 1 or g.strides[0] == 0 or bool((g == g[0]).all()):
+            self._set_gravity(g[0], st)
+            return st, False
+        return st, True
+
+    def _checked(self, q: np.ndarray, gravity_base: np.ndarray | None, checked: bool) -> tuple[np.ndarray, np.ndarray]:
+        if checked:
+            q = as_joint_batch(q, self.dof)
+            return q, as_vector_batch(gravity_base, q.shape[0], 3, "gravity", STANDARD_GRAVITY)
+        assert gravity_base is not None, "checked=False needs the gravity batch"
+        return q, gravity_base
+
     # --- kinematics ----------------------------------------------------------------------------------------------
-    def joint_frames(self, q: np.ndarray) -> np.ndarray:
-        """Poses of joint frames 1..n and of the flange in the base frame, [N, n+1, 4, 4] (m)."""
-        q = as_joint_batch(q, self.dof)
+    def joint_frames(self, q: np.ndarray, *, checked: bool = True) -> np.ndarray:
+        """Poses of joint frames 1..n and of the flange in the base frame, [N, n+1, 4, 4] (m).
+
+        `checked=False` skips the validation of q (the caller guarantees [N, n] float64, finite).
+        """
+        if checked:
+            q = as_joint_batch(q, self.dof)
         out = np.empty((q.shape[0], self.dof + 1, 4, 4))
         model, data = self.model, self.data
         for i in range(q.shape[0]):
@@ -142,9 +170,14 @@ class Physics:
             out[i] = pin.updateFramePlacement(self.model, self.data, fid).homogeneous
         return out
 
-    def jacobian(self, q: np.ndarray, frame: str = "flange", reference: Reference = "local") -> np.ndarray:
-        """Frame Jacobian [N, 6, n]: rows (v_x, v_y, v_z, w_x, w_y, w_z) in m/s and rad/s per unit qd."""
-        q = as_joint_batch(q, self.dof)
+    def jacobian(self, q: np.ndarray, frame: str = "flange", reference: Reference = "local", *,
+                 checked: bool = True) -> np.ndarray:
+        """Frame Jacobian [N, 6, n]: rows (v_x, v_y, v_z, w_x, w_y, w_z) in m/s and rad/s per unit qd.
+
+        `checked=False` skips the validation of q (the caller guarantees [N, n] float64, finite).
+        """
+        if checked:
+            q = as_joint_batch(q, self.dof)
         fid = self.frame_id(frame)
         ref = _REFERENCE[reference]
         out = np.empty((q.shape[0], 6, self.dof))
@@ -183,31 +216,63 @@ class Physics:
         return np.prod(s, axis=1)
 
     # --- statics and dynamics ------------------------------------------------------------------------------------
-    def gravity_torque(self, q: np.ndarray, gravity_base: np.ndarray | None = None) -> np.ndarray:
-        """Static gravity torques g(q) in N·m (N), [N, n], for gravity `gravity_base` (m/s², base frame)."""
-        q = as_joint_batch(q, self.dof)
-        g = as_vector_batch(gravity_base, q.shape[0], 3, "gravity", STANDARD_GRAVITY)
+    def gravity_torque(self, q: np.ndarray, gravity_base: np.ndarray | None = None, *,
+                       checked: bool = True) -> np.ndarray:
+        """Static gravity torques g(q) in N·m (N), [N, n], for gravity `gravity_base` (m/s², base frame).
+
+        `checked=False` skips the validation (the caller guarantees q [N, n] and gravity [N, 3], float64, finite).
+        """
+        q, g = self._checked(q, gravity_base, checked)
         out = np.empty_like(q)
-        model, data = self.model, self.data
+        st, varies = self._gravity_setter(g)
+        model, data = st.model, st.data
         for i in range(q.shape[0]):
-            self._set_gravity(g[i])
+            if varies:
+                self._set_gravity(g[i], st)
             out[i] = pin.computeGeneralizedGravity(model, data, q[i])
         return out
 
     def gravity_and_jacobian(self, q: np.ndarray, gravity_base: np.ndarray | None = None, frame: str = "flange",
-                             reference: Reference = "local") -> tuple[np.ndarray, np.ndarray]:
-        """g(q) [N, n] and the frame Jacobian [N, 6, n] in one pass: the static estimators' hot path."""
-        q = as_joint_batch(q, self.dof)
-        g = as_vector_batch(gravity_base, q.shape[0], 3, "gravity", STANDARD_GRAVITY)
+                             reference: Reference = "local", *, checked: bool = True,
+                             ) -> tuple[np.ndarray, np.ndarray]:
+        """g(q) [N, n] (N·m, N) and the frame Jacobian [N, 6, n] in one pass: the static estimators' hot path.
+
+        The same numbers as `gravity_torque` and `jacobian` (the same Pinocchio calls per sample).
+        `checked=False` skips the validation (the caller guarantees q [N, n] and gravity [N, 3], float64, finite).
+        """
+        q, g = self._checked(q, gravity_base, checked)
         fid, ref = self.frame_id(frame), _REFERENCE[reference]
         tau_g = np.empty_like(q)
         J = np.empty((q.shape[0], 6, self.dof))
-        model, data = self.model, self.data
+        st, varies = self._gravity_setter(g)
+        model, data = st.model, st.data
         for i in range(q.shape[0]):
-            self._set_gravity(g[i])
+            if varies:
+                self._set_gravity(g[i], st)
             tau_g[i] = pin.computeGeneralizedGravity(model, data, q[i])
             J[i] = pin.computeFrameJacobian(model, data, q[i], fid, ref)
         return tau_g, J
+
+    def gravity_jacobian_pose(self, q: np.ndarray, gravity_base: np.ndarray | None = None, frame: str = "flange",
+                              reference: Reference = "local", *, checked: bool = True,
+                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`gravity_and_jacobian` plus the frame's pose in the base frame [N, 4, 4] (m), as `frame_pose` gives it."""
+        q, g = self._checked(q, gravity_base, checked)
+        fid, ref = self.frame_id(frame), _REFERENCE[reference]
+        N = q.shape[0]
+        tau_g = np.empty_like(q)
+        J = np.empty((N, 6, self.dof))
+        T = np.empty((N, 4, 4))
+        st, varies = self._gravity_setter(g)
+        model, data = st.model, st.data
+        for i in range(N):
+            if varies:
+                self._set_gravity(g[i], st)
+            tau_g[i] = pin.computeGeneralizedGravity(model, data, q[i])
+            J[i] = pin.computeFrameJacobian(model, data, q[i], fid, ref)
+            pin.forwardKinematics(model, data, q[i])
+            T[i] = pin.updateFramePlacement(model, data, fid).homogeneous
+        return tau_g, J, T
 
     def external_torque(self, q: np.ndarray, wrench: np.ndarray, frame: str = "flange",
                         reference: Reference = "local") -> np.ndarray:

@@ -85,3 +85,28 @@ def test_gravity_model_round_trips_through_its_dict(kind):
     back = gravity_model_from_dict(robot, model.to_dict())
     q = robot.random_configurations(3, np.random.default_rng(3))
     np.testing.assert_array_equal(back.predict(q), model.predict(q))
+
+
+def test_cross3_is_np_cross_bit_for_bit():
+    from service.estimators.gravity import cross3
+
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(50, 7, 3)), rng.normal(size=(50, 7, 3))
+    assert np.array_equal(cross3(a, b), np.cross(a, b))
+    assert np.array_equal(cross3(a[:, 0], b[0, 0]), np.cross(a[:, 0], b[0, 0]))
+
+
+@pytest.mark.parametrize("robot_id", ["iiwa7", "rpr"])
+def test_point_mass_predict_is_the_regressor_model(robot_id, test_arm_path):
+    """predict evaluates eq. 21 without building A(q, g): the same torques as A w, batch or one sample."""
+    robot = get_robot(test_arm_path if robot_id == "rpr" else robot_id)
+    rng = np.random.default_rng(4)
+    w = rng.uniform(0.2, 4.0, robot.dof)
+    model = PointMassGravity(robot, w)
+    q = robot.random_configurations(20, rng)
+    g = _random_gravity(20, rng)
+    tau = model.predict(q, g)
+    np.testing.assert_allclose(tau, model.regressor(q, g) @ w, atol=1e-10)
+    assert np.array_equal(model.predict_unchecked(q, g), tau)
+    assert np.array_equal(np.concatenate([model.predict(q[i], g[i]) for i in range(20)]), tau)
+    assert np.array_equal(NominalGravity(robot).predict_unchecked(q, g), NominalGravity(robot).predict(q, g))

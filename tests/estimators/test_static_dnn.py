@@ -126,8 +126,11 @@ def test_point_mass_torque_and_kinematics_match_the_library(iiwa, estimator):
     frames, J = estimator.kinematics(q)
     np.testing.assert_allclose(frames, phys.joint_frames(q), atol=1e-12)
     np.testing.assert_allclose(J, phys.jacobian(q, "flange", "local"), atol=1e-12)
-    np.testing.assert_allclose(point_mass_torque(frames, g, w, iiwa.is_prismatic),
-                               PointMassGravity(iiwa, w).predict(q, g), atol=1e-10)
+    # Against the regressor of seed 000 eq. 21 (PointMassGravity.predict evaluates point_mass_torque itself).
+    model = PointMassGravity(iiwa, w)
+    np.testing.assert_allclose(point_mass_torque(frames, g, w, iiwa.is_prismatic), model.regressor(q, g) @ w,
+                               atol=1e-10)
+    np.testing.assert_allclose(model.predict(q, g), model.regressor(q, g) @ w, atol=1e-10)
 
 
 def test_point_mass_torque_with_a_prismatic_joint(test_arm_path):
@@ -138,7 +141,7 @@ def test_point_mass_torque_with_a_prismatic_joint(test_arm_path):
     g = rng.normal(size=(5, 3))
     w = rng.uniform(0, 3, size=robot.dof)
     np.testing.assert_allclose(point_mass_torque(Physics(robot).joint_frames(q), g, w, robot.is_prismatic),
-                               PointMassGravity(robot, w).predict(q, g), atol=1e-10)
+                               PointMassGravity(robot, w).regressor(q, g) @ w, atol=1e-10)
 
 
 def test_out_of_range_flag(iiwa, estimator):
@@ -219,3 +222,53 @@ def test_threads_get_the_same_numbers(iiwa, estimator):
         parallel = list(pool.map(lambda b: estimator.estimate(b).wrench, batches))
     for a, b in zip(sequential, parallel, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def _fields(est):
+    return {name: getattr(est, name) for name in ("wrench", "sigma", "flags", "singular_values", "weak_directions",
+                                                  "tau_ext")}
+
+
+@pytest.mark.parametrize("load", [False, True])
+@pytest.mark.parametrize("gravity", ["point_masses", "nominal"])
+def test_single_sample_fast_path_equals_the_general_path_bit_for_bit(iiwa, parts, estimator, load, gravity,
+                                                                     monkeypatch):
+    est = estimator if gravity == "point_masses" else estimator.with_gravity(NominalGravity(iiwa))
+    inp = sample_inputs(iiwa, 40, 21, load)
+    general = [est.estimate_general(inp.slice(slice(i, i + 1))) for i in range(inp.n_samples)]
+    # The fast path must answer every one of these samples itself (the general path is not reached).
+    with monkeypatch.context() as m:
+        m.setattr(type(est), "estimate_general", lambda self, inputs: pytest.fail("fell back to the general path"))
+        fast = [est.estimate(inp.slice(slice(i, i + 1))) for i in range(inp.n_samples)]
+    for a, b in zip(fast, general, strict=True):
+        for name, value in _fields(a).items():
+            assert np.array_equal(value, getattr(b, name)), name
+    # Everything before the network is per row, so a batch gives the same physics, features and flags bit for bit;
+    # the network itself may round differently by batch size (onnxruntime's float32 GEMM kernels).
+    batch = est.estimate(inp)
+    for name in ("sigma", "flags", "singular_values", "weak_directions", "tau_ext"):
+        assert np.array_equal(np.concatenate([getattr(a, name) for a in fast]), getattr(batch, name)), name
+    np.testing.assert_allclose(np.concatenate([a.wrench for a in fast]), batch.wrench, rtol=1e-5, atol=1e-4)
+    X_fast = np.concatenate([est.features(inp.slice(slice(i, i + 1)))[0] for i in range(5)])
+    assert np.array_equal(X_fast, est.features(inp)[0][:5])
+
+
+def test_fast_path_features_are_the_training_features(iiwa, estimator):
+    inp = sample_inputs(iiwa, 12, 22, load=True)
+    X, tau_delta, frames, _J = estimator.features(inp)
+    assert np.array_equal(X, static_features(Physics(iiwa), inp.q, tau_delta, inp.fap))
+    assert np.array_equal(frames, Physics(iiwa).joint_frames(inp.q))
+    ranged = estimator.out_of_range(inp, tau_delta)
+    assert np.array_equal(ranged, estimator._out_of_range(X))
+
+
+def test_non_finite_single_sample_gets_a_clear_error(iiwa, estimator):
+    from service.errors import NonFiniteInput
+
+    inp = sample_inputs(iiwa, 1, 23)
+    bad_q = JointInputs(q=np.full((1, 7), np.nan), tau=inp.tau, gravity=inp.gravity)
+    with pytest.raises(NonFiniteInput, match="q"):
+        estimator.estimate(bad_q)
+    bad_fap = JointInputs(q=inp.q, tau=inp.tau, gravity=inp.gravity, fap=np.array([[0.0, np.inf, 0.0]]))
+    with pytest.raises(NonFiniteInput, match="fap"):
+        estimator.estimate(bad_fap)

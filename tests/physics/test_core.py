@@ -194,3 +194,31 @@ def test_description_is_loaded_and_validated(test_arm_path, tmp_path):
 
     with pytest.raises(RobotDescriptionError, match="lower limit 0.7 must be below upper 0.6"):
         load_description(bad)
+
+
+@pytest.mark.parametrize("robot_id", ["iiwa7", "heavy6", TEST_ARM])
+def test_one_pass_and_unchecked_variants_give_the_same_numbers(robot_id):
+    """gravity_and_jacobian / gravity_jacobian_pose / checked=False equal the separate, validated calls bit for bit,
+    with a gravity vector constant over the batch (set once) and one that varies per sample."""
+    robot = get_robot(robot_id)
+    phys = Physics(robot)
+    rng = np.random.default_rng(9)
+    q = _poses(robot, 12, 3)
+    g_var = rng.normal(size=(12, 3)) * 5.0
+    g_const = np.broadcast_to(np.array([1.0, -2.0, -9.0]), (12, 3))
+    for g in (g_var, g_const, np.tile(STANDARD_GRAVITY, (12, 1))):
+        tau_g = np.stack([phys.gravity_torque(q[i], g[i])[0] for i in range(12)])  # one sample at a time
+        J = phys.jacobian(q, "flange", "local")
+        T = phys.frame_pose(q, "flange")
+        assert np.array_equal(phys.gravity_torque(q, g), tau_g)
+        assert np.array_equal(phys.gravity_torque(q, g, checked=False), tau_g)
+        a, b = phys.gravity_and_jacobian(q, g, checked=False)
+        assert np.array_equal(a, tau_g) and np.array_equal(b, J)
+        a, b, c = phys.gravity_jacobian_pose(q, g)
+        assert np.array_equal(a, tau_g) and np.array_equal(b, J) and np.array_equal(c, T)
+        assert np.array_equal(phys.jacobian(q, checked=False), J)
+        assert np.array_equal(phys.joint_frames(q, checked=False), phys.joint_frames(q))
+    # The model's gravity follows every call (no stale vector after a varying batch).
+    phys.gravity_torque(q, g_var)
+    np.testing.assert_array_equal(phys.gravity_torque(q[:1]), phys.gravity_torque(q[:1], STANDARD_GRAVITY))
+    assert phys.gravity_torque(np.zeros((0, robot.dof))).shape == (0, robot.dof)

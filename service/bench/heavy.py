@@ -48,6 +48,11 @@ METHOD_DESCRIPTION = {
 }
 PAYLOADS = (100.0, 300.0, 500.0)
 TRAIN_SEED, VAL_SEED, TEST_SEED = 0, 1, 9001
+#: Twin effects whose current no free-motion model can predict from the measured q, qd at 50 Hz (the diagnosis
+#: removes them to get the "smooth" current a perfect model could reach): torque ripple (24 periods per motor
+#: revolution, its phase the true motor angle: 7680 periods per rad at J1, several rad of phase between two 50 Hz
+#: samples), the low-speed commutation disturbance, white noise and the ADC quantisation.
+UNPREDICTABLE_EFFECTS = ("current_ripple", "commutation", "noise", "quantisation")
 
 #: Seed 001 Tables 8-10: mean absolute error per DoF (rows X, Y, Z translation N, X, Y, Z rotation N·m), methods 1-5.
 PAPER_MAE: dict[float, list[list[float]]] = {
@@ -72,7 +77,7 @@ class HeavyBenchConfig:
     effects: str = "@realistic"
     free_repetitions: int = 0  # per payload; 0 = 20 (full, seed 001 §5.2) / 4 (quick)
     contact_repetitions: int = 0  # per payload in the test; 0 = 5 (full, §5.4) / 2 (quick)
-    epochs: int = 0  # 0 = 40 (full) / 6 (quick); seed 001 trains 100
+    epochs: int = 0  # 0 = 100 (full, seed 001 Table 6) / 6 (quick)
     samples_per_epoch: int | None = None
     window: int = 16
     timing_samples: int = 0  # 0 = 5000 (full, §5.5) / 1000 (quick)
@@ -88,16 +93,20 @@ class HeavyBenchConfig:
         q = self.quick
         return HeavyBenchConfig(
             quick=q, effects=self.effects, free_repetitions=self.free_repetitions or (4 if q else 20),
-            contact_repetitions=self.contact_repetitions or (2 if q else 5), epochs=self.epochs or (6 if q else 40),
+            contact_repetitions=self.contact_repetitions or (2 if q else 5), epochs=self.epochs or (6 if q else 100),
             samples_per_epoch=self.samples_per_epoch, window=self.window,
             timing_samples=self.timing_samples or (1000 if q else 5000), seed=self.seed,
             timing_repeats=self.timing_repeats, reuse=self.reuse, out_dir=self.out_dir,
             threads=self.threads, log=self.log, extra=self.extra)
 
 
-def heavy_recording(robot: Robot, effects: str, free: int, contact: int, seed: int) -> Recording:
+def heavy_recording(robot: Robot, effects: str | list[Any], free: int, contact: int, seed: int,
+                    contact_mass_kg: float = 100.0) -> Recording:
+    """The heavy-payload scenario (effects: a spec or a list of effects; contact_mass_kg 0: no contact load)."""
     sc = get_scenarios()["heavy-payload"]
-    return sc.generate(robot, free, seed, parse_effects(effects, robot), no_progress, contact_repetitions=contact)
+    eff = parse_effects(effects, robot) if isinstance(effects, str) else effects
+    return sc.generate(robot, free, seed, eff, no_progress, contact_repetitions=contact,
+                       contact_mass_kg=contact_mass_kg)
 
 
 def contact_rows(rec: Recording) -> np.ndarray:
@@ -182,7 +191,8 @@ def run_heavy_bench(cfg: HeavyBenchConfig) -> dict[str, Any]:
     t_start = time.time()
     log("simulating training, validation and test recordings")
     train = heavy_recording(robot, cfg.effects, cfg.free_repetitions, 0, cfg.seed + TRAIN_SEED)
-    val = heavy_recording(robot, cfg.effects, 1, max(2, cfg.contact_repetitions // 2), cfg.seed + VAL_SEED)
+    val_contact = max(2, cfg.contact_repetitions // 2)
+    val = heavy_recording(robot, cfg.effects, 1, val_contact, cfg.seed + VAL_SEED)
     test = heavy_recording(robot, cfg.effects, 1, cfg.contact_repetitions, cfg.seed + TEST_SEED)
     val_rows, test_rows = contact_rows(val), contact_rows(test)
 
@@ -244,6 +254,11 @@ def run_heavy_bench(cfg: HeavyBenchConfig) -> dict[str, Any]:
     F_floor, s_floor, _, _ = damped_wrench(Physics(robot).jacobian(test.q[test_rows]), tt)
     floor = mae_by_payload(F_floor, truth, payload)
     ratio_s = s_floor[:, -1] / s_floor[:, 0]
+    log("diagnosing the free-motion models against the twin's smooth current and an ideal model")
+    diagnosis = free_motion_diagnosis(
+        robot, cfg.effects, {"identified": est1.predictor, "gru": predictors["gru"], "cnn-gru": predictors["cnn-gru"]},
+        test, (1, cfg.contact_repetitions, cfg.seed + TEST_SEED), val, (1, val_contact, cfg.seed + VAL_SEED),
+        seed=cfg.seed)
     log("timing the streaming estimates")
     inputs = JointInputs.from_recording(test, robot).slice(np.flatnonzero(test_rows))
     ep = np.asarray(test.episode)[test_rows]
@@ -277,6 +292,7 @@ def run_heavy_bench(cfg: HeavyBenchConfig) -> dict[str, Any]:
                           "avg": {str(int(m)): float(np.mean(v)) for m, v in floor.items()},
                           "singular_ratio_min": float(ratio_s.min()), "singular_ratio_max": float(ratio_s.max())},
         "kalman": {"method 2": kal2.to_dict(), "method 5": kal5.to_dict()},
+        "diagnosis": diagnosis,
         "identified": {"fc": ident.fc.tolist(), "fv": ident.fv.tolist(), "offset": ident.offset.tolist()},
         "training": training,
         "onnx_max_abs_diff": onnx_diff,
@@ -284,6 +300,101 @@ def run_heavy_bench(cfg: HeavyBenchConfig) -> dict[str, Any]:
                   "avg": {str(int(k)): v for k, v in PAPER_AVG.items()}, "time": PAPER_TIME},
         "plots": plots,
         "seconds": time.time() - t_start,
+    }
+
+
+def _predict_free_motion(predictor: Any, rec: Recording, robot: Robot, rows: np.ndarray) -> np.ndarray:
+    """A free-motion predictor's answer [N, n] over `rows` of `rec`, a fresh state per episode."""
+    idx = np.flatnonzero(rows)
+    inputs = JointInputs.from_recording(rec, robot).slice(idx)
+    ep = np.asarray(rec.episode)[idx]
+    return np.concatenate([predictor.predict(predictor.new_state(), inputs.slice(sl))[0]
+                           for sl in episode_slices(ep, idx.size)])
+
+
+def free_motion_diagnosis(robot: Robot, effects: str, predictors: dict[str, Any], test: Recording,
+                          test_args: tuple[int, int, int], val: Recording, val_args: tuple[int, int, int],
+                          seed: int = 0) -> dict[str, Any]:
+    """Where the error comes from (issue 8): free-motion prediction vs the twin's unpredictable current, ideal models.
+
+    The twin is re-run on the test and validation protocols (test_args / val_args = free repetitions, contact
+    repetitions, seed: the same motion, the same random streams) in two variants:
+    - "smooth": without UNPREDICTABLE_EFFECTS and without the contact load: the current a perfect free-motion model
+      of the measured q, qd could at best predict;
+    - "ideal": all effects (the same noise samples) without the contact load: the free-motion current at exactly
+      the motion of the contact repetitions.
+    Free-motion table (the test recording's free repetitions, never trained on): per-joint RMSE (A) of each
+    predictor's motor current against the measured current and against the smooth current, and the floor
+    RMS(measured - smooth). Ideal models on the contact rows: tau_ext = K_T·gear·(I_ideal - I_measured) through
+    the same damped J^-T: "ideal" (no Kalman: what the contact load changes beyond J^T F: the load-dependent
+    friction of the extra mass, elastic deflection) and "smooth + Kalman" (the Kalman filter fitted on the
+    validation recording's smooth variant as for methods 2 and 5): the error a perfect smooth free-motion model
+    would reach with this filter and mapping, i.e. the lower bound of method 5 on this twin. Diagnosis only:
+    nothing here is used to fit a method.
+    """
+    from service.estimators.kalman import fit_kalman, kalman_filter
+    from service.estimators.residual import damped_wrench
+    from service.learning.train_residual import true_tau_ext
+    from service.physics.core import Physics
+
+    fac = np.asarray(robot.sensing.current_to_torque, dtype=float)
+    every = parse_effects(effects, robot)
+    smooth_fx = [e for e in every if e.name not in UNPREDICTABLE_EFFECTS]
+    removed = sorted({e.name for e in every if e.name in UNPREDICTABLE_EFFECTS})
+    runs = {}
+    for label, rec, (free, contact, s) in (("test", test, test_args), ("val", val, val_args)):
+        runs[label] = {"smooth": heavy_recording(robot, smooth_fx, free, contact, s, contact_mass_kg=0.0),
+                       "ideal": heavy_recording(robot, every, free, contact, s, contact_mass_kg=0.0)}
+        for variant in runs[label].values():
+            if variant.n_samples != rec.n_samples:
+                raise RuntimeError("free_motion_diagnosis: the re-run twin recording does not match the original")
+    cur = np.asarray(test.cur)
+    free = np.asarray(test.extra["x_phase"]) == 0
+    smooth_cur = np.asarray(runs["test"]["smooth"].cur)
+
+    def rmse(a: np.ndarray, b: np.ndarray) -> list[float]:
+        return np.sqrt(np.mean((a - b) ** 2, axis=0)).tolist()
+
+    table: dict[str, Any] = {}
+    for name, pred in predictors.items():
+        p = _predict_free_motion(pred, test, robot, free)
+        if getattr(pred, "kind", "") == "identified":
+            p = p / fac  # the identified model answers joint torque
+        table[name] = {"vs_measured": rmse(p, cur[free]), "vs_smooth": rmse(p, smooth_cur[free])}
+    floor = np.asarray(rmse(cur[free], smooth_cur[free]))
+    floor_norm = {name: float(np.sum((floor / np.asarray(pred.out_std)) ** 2))
+                  for name, pred in predictors.items() if hasattr(pred, "out_std")}
+
+    def tau_from(label: str, variant: str) -> tuple[np.ndarray, np.ndarray]:
+        rec = test if label == "test" else val
+        rows = contact_rows(rec)
+        ideal = np.asarray(runs[label][variant].cur)[rows]
+        return fac * (ideal - np.asarray(rec.cur)[rows]), true_tau_ext(robot, rec, rows)
+
+    rows = contact_rows(test)
+    J = Physics(robot).jacobian(test.q[rows])
+    truth = np.asarray(test.wrench)[rows]
+    payload = np.asarray(test.extra["x_payload_kg"])[rows]
+    ep = np.asarray(test.episode)[rows]
+
+    def wrench_mae(tau: np.ndarray) -> dict[str, float]:
+        F, _, _, _ = damped_wrench(J, tau)
+        return {str(int(m)): float(np.mean(v)) for m, v in mae_by_payload(F, truth, payload).items()}
+
+    tau_ideal, tt = tau_from("test", "ideal")
+    tau_smooth, _ = tau_from("test", "smooth")
+    z_val, t_val = tau_from("val", "smooth")
+    vrows = contact_rows(val)
+    fit = fit_kalman(z_val, t_val, val.qd[vrows], np.asarray(val.episode)[vrows], seed=seed)
+    tau_smooth_k = kalman_filter(tau_smooth, test.qd[rows], fit.params, ep)
+    return {
+        "removed_effects": removed,
+        "free_motion_rmse_A": table,
+        "floor_rmse_A": floor.tolist(),
+        "floor_val_mse_normalised": floor_norm,
+        "ideal": {"tau_mae": np.mean(np.abs(tau_ideal - tt), axis=0).tolist(), "wrench_avg": wrench_mae(tau_ideal)},
+        "smooth_kalman": {"tau_mae": np.mean(np.abs(tau_smooth_k - tt), axis=0).tolist(),
+                          "wrench_avg": wrench_mae(tau_smooth_k), "kalman": fit.to_dict()},
     }
 
 
@@ -369,6 +480,8 @@ def render_markdown(res: dict[str, Any]) -> str:
                  "FLAG_NEAR_SINGULAR and the damping attenuates the weak wrench direction; undamped, the noise there "
                  "is amplified ~10^4 times).")
     lines.append("")
+    if "diagnosis" in res:
+        lines += _diagnosis_markdown(res)
     t = res["timing"]
     lines.append(f"**Table 12** — streaming time per estimate over {c['timing_samples']} test samples (one "
                  f"`session.step` per sample: free-motion model, residual, Kalman, Jacobian + SVD, damped solve; "
@@ -392,6 +505,53 @@ def render_markdown(res: dict[str, Any]) -> str:
     lines.append("")
     lines.append("Plots (seed 001 Figs. 5-7): " + ", ".join(f"`{p}`" for p in res["plots"]))
     return "\n".join(lines)
+
+
+def _diagnosis_markdown(res: dict[str, Any]) -> list[str]:
+    """The free-motion table and the ideal-model bounds (`free_motion_diagnosis`), with the reading they give."""
+    d = res["diagnosis"]
+    n = len(d["floor_rmse_A"])
+    lines = [f"**Free-motion prediction** — per-joint RMSE of the predicted motor current (A) on the test recording's "
+             f"free repetitions (never trained on), against the measured current and against the twin's smooth "
+             f"current (the same run without {', '.join(d['removed_effects'])}); floor = RMS(measured - smooth), "
+             "the part of the measured current no model of the measured q, qd can predict at 50 Hz", ""]
+    lines.append("| model | " + " | ".join(f"J{k + 1}" for k in range(n)) + " |")
+    lines.append("|---|" + "---|" * n)
+    labels = {"identified": "identified (methods 1, 2)", "gru": "GRU (method 3)", "cnn-gru": "CNN-GRU (methods 4, 5)"}
+    for ref, ref_label in (("vs_measured", "vs measured"), ("vs_smooth", "vs smooth")):
+        for name, row in d["free_motion_rmse_A"].items():
+            cells = " | ".join(f"{v:.3f}" for v in row[ref])
+            lines.append(f"| {labels.get(name, name)}, {ref_label} | {cells} |")
+    lines.append("| floor: measured - smooth | " + " | ".join(f"{v:.3f}" for v in d["floor_rmse_A"]) + " |")
+    lines.append("")
+    tr = res.get("training", {})
+    fl = d.get("floor_val_mse_normalised", {})
+    parts = []
+    for kind in ("gru", "cnn-gru"):
+        h = tr.get(kind) if isinstance(tr, dict) else None
+        if isinstance(h, dict) and "best_val_mse_normalised" in h and kind in fl:
+            parts.append(f"{kind}: best validation MSE (normalised, summed over the joints) "
+                         f"{h['best_val_mse_normalised']:.4f} at epoch {h['best_epoch'] + 1} of {h['epochs_run']}, "
+                         f"of which the floor alone accounts for {fl[kind]:.4f}")
+    if parts:
+        lines.append("Training: " + "; ".join(parts) + ".")
+        lines.append("")
+    ideal, sk = d["ideal"]["wrench_avg"], d["smooth_kalman"]["wrench_avg"]
+    keys = ("100", "300", "500")
+    m2 = {k: res["tables"][k]["avg"][1] for k in keys}
+    m5 = {k: res["tables"][k]["avg"][4] for k in keys}
+    lines.append("Ideal free-motion models on the test contact rows (mean over the 6 DoF of the MAE, 100 / 300 / "
+                 "500 kg): the twin's own free-motion current at the same motion, its noise samples included, no "
+                 "Kalman: " + " / ".join(f"{ideal[k]:.1f}" for k in keys) + " (what the contact load changes "
+                 "besides J^T F: the load-dependent friction of the extra 100 kg, elastic deflection; per-joint "
+                 "MAE of tau_ext " + ", ".join(f"{v:.1f}" for v in d["ideal"]["tau_mae"]) + " N·m); the smooth "
+                 "current + a Kalman filter fitted on the validation recording as for methods 2 and 5: "
+                 + " / ".join(f"{sk[k]:.1f}" for k in keys) + ". The latter is what a perfect free-motion model "
+                 "would reach with this filter and mapping; against method 2 it gives method 5 / method 2 >= "
+                 + " / ".join(f"{sk[k] / m2[k]:.2f}" for k in keys) + " (measured: "
+                 + " / ".join(f"{m5[k] / m2[k]:.2f}" for k in keys) + ").")
+    lines.append("")
+    return lines
 
 
 def write_json(res: dict[str, Any], path: Path) -> None:

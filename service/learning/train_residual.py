@@ -5,7 +5,8 @@ non-contact state"; seed 002 §III.A: free motion, where the external force is k
 channels [q, qd] (plus the declared payload mass where the training recording carries several, as seed 001's 100 /
 300 / 500 kg loads), min-max scaled to [-1, 1] (seed 001 §5.2; MATLAB's mapminmax default for seed 002); targets the
 measured motor current (seed 001) or joint torque (seed 002: torque = current x motor constant), min-max scaled the
-same way. Held-out validation = the last `val_fraction` of the episodes (by time), used for early stopping.
+same way. Held-out validation = the last `val_fraction` of the episodes (by time; of each declared payload's episodes
+when there are several), used for early stopping.
 
 Optimiser: Adam, learning rate 1e-3, batch 200 (seed 001 Table 6), MSE summed over joints (each per-joint network
 sees its own joint's loss at full weight). Per-joint and single MLPs: a strong L2 penalty l2 · sum of squared weights
@@ -127,9 +128,27 @@ def measured(robot: Robot, rec: Recording, target: str) -> np.ndarray:
     raise ValueError("target tau needs joint torques or motor currents")
 
 
-def split_by_episode(episodes: np.ndarray, val_fraction: float) -> tuple[np.ndarray, np.ndarray]:
-    """Boolean masks (train, val): the last `val_fraction` of the distinct episodes (in time order) validate."""
-    uniq = list(dict.fromkeys(np.asarray(episodes).tolist()))
+def split_by_episode(episodes: np.ndarray, val_fraction: float,
+                     groups: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Boolean masks (train, val): the last `val_fraction` of the distinct episodes (in time order) validate.
+
+    groups [N] (optional, e.g. the declared payload mass per row): the split is made within each group, so that the
+    last `val_fraction` of every group's episodes validate. Without it a recording that runs its loads one after
+    the other (heavy-payload: 100, then 300, then 500 kg) would validate on the last load only, and early stopping
+    would pick the epoch that suits that load.
+    """
+    episodes = np.asarray(episodes)
+    if groups is not None:
+        groups = np.asarray(groups)
+        if groups.shape[0] != episodes.shape[0]:
+            raise ValueError(f"split_by_episode: {groups.shape[0]} group labels for {episodes.shape[0]} rows")
+        val = np.zeros(episodes.shape[0], dtype=bool)
+        for g in dict.fromkeys(groups.tolist()):
+            sel = groups == g
+            _, v = split_by_episode(episodes[sel], val_fraction)
+            val[np.flatnonzero(sel)[v]] = True
+        return ~val, val
+    uniq = list(dict.fromkeys(episodes.tolist()))
     n_val = int(round(val_fraction * len(uniq)))
     if val_fraction > 0 and len(uniq) >= 2:
         n_val = max(1, n_val)
@@ -230,18 +249,18 @@ def train_network(kind: ModelKind, x: np.ndarray, y: np.ndarray, episodes: np.nd
                   channels: Sequence[str], target: str, cfg: TrainConfig = TrainConfig(), window: int = 16,
                   hidden: int = 100, x_val: np.ndarray | None = None, y_val: np.ndarray | None = None,
                   episodes_val: np.ndarray | None = None, x_norm: MinMax | None = None,
-                  log: Callable[[str], None] | None = None) -> FreeMotionNet:
+                  groups: np.ndarray | None = None, log: Callable[[str], None] | None = None) -> FreeMotionNet:
     """Train one free-motion network on raw features x [N, d] and targets y [N, n].
 
-    Without x_val the last `cfg.val_fraction` of the episodes validate. Scalers are fitted on the training rows
-    (x_norm overrides the input scaler).
+    Without x_val the last `cfg.val_fraction` of the episodes validate (of each group's episodes when groups [N]
+    is given: `split_by_episode`). Scalers are fitted on the training rows (x_norm overrides the input scaler).
     """
     set_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     if x_val is None:
         ep = np.zeros(x.shape[0], dtype=np.int64) if episodes is None else np.asarray(episodes)
-        tr, va = split_by_episode(ep, cfg.val_fraction)
+        tr, va = split_by_episode(ep, cfg.val_fraction, groups)
         x_val, y_val, episodes_val = x[va], y[va], ep[va]
         x, y, episodes = x[tr], y[tr], ep[tr]
     assert y_val is not None
@@ -366,10 +385,13 @@ def train_free_motion(robot: Robot, rec: Recording, kind: ModelKind, *, rows: np
                        None if rec.load_mass is None else np.asarray(rec.load_mass)[rows])
     y = measured(robot, rec, target)[rows]
     ep = np.asarray(rec.episode)[rows]
+    # Several declared payloads (seed 001's 100 / 300 / 500 kg): validate on the last repetitions of each.
+    groups = np.asarray(rec.load_mass)[rows] if "load_mass" in channels and rec.load_mass is not None else None
     if l2_grid and kind in ("joint-mlp", "single-mlp"):
         return train_network_l2(kind, x, y, ep, l2_grid=l2_grid, channels=channels, target=target, cfg=cfg,
-                                window=window, log=log)
-    return train_network(kind, x, y, ep, channels=channels, target=target, cfg=cfg, window=window, log=log)
+                                window=window, groups=groups, log=log)
+    return train_network(kind, x, y, ep, channels=channels, target=target, cfg=cfg, window=window, groups=groups,
+                         log=log)
 
 
 # --- identified model ---------------------------------------------------------------------------------------------

@@ -92,3 +92,18 @@ def test_training_fits_a_smooth_function_and_the_export_agrees():
     pred = net.predictor()
     z = pred.session.run(["y"], {"x": net.x_norm.transform(x_test).astype(np.float32)})[0]
     np.testing.assert_allclose(z * pred.out_std + pred.out_mean, net.predict(x_test), atol=1e-4)
+
+
+def test_validation_split_covers_every_payload():
+    """Loads recorded one after another: each load's last repetitions validate, not just the last load's."""
+    from service.learning.train_residual import split_by_episode
+
+    episodes = np.repeat(np.arange(15), 4)  # 15 repetitions of 4 samples: 5 at 100 kg, 5 at 300 kg, 5 at 500 kg
+    load = np.repeat([100.0, 300.0, 500.0], 20)
+    tr, va = split_by_episode(episodes, 0.2)
+    assert set(np.unique(load[va])) == {500.0}  # the plain split validates on the last load only
+    tr, va = split_by_episode(episodes, 0.2, groups=load)
+    assert not np.any(tr & va) and np.all(tr | va)
+    assert sorted(np.unique(episodes[va]).tolist()) == [4, 9, 14]  # the last repetition of each load
+    with pytest.raises(ValueError, match="group labels"):
+        split_by_episode(episodes, 0.2, groups=load[:-1])

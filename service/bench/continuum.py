@@ -337,6 +337,54 @@ def branch_split(residual: np.ndarray, tension: np.ndarray, threshold_n: float =
     return out
 
 
+def friction_reversals(rec: Any) -> np.ndarray:
+    """Samples where the tendon-sheath friction of any tendon changes sign (the tendon's sliding reverses).
+
+    From the twin's ground truth (x_tension_prox_k - x_tension_dist_k, N: what the routing's friction takes off
+    the proximal tension); the estimators never see these columns.
+    """
+    ex = rec.extra
+    fr = np.stack([np.asarray(ex[f"x_tension_prox_{k + 1}"]) - np.asarray(ex[f"x_tension_dist_{k + 1}"])
+                   for k in range(4)], axis=1)
+    return np.unique(np.nonzero(np.any(np.diff(np.sign(fr), axis=0) != 0, axis=1))[0] + 1)
+
+
+#: Phases of the loading path (twin ground truth) for `path_phases`: (name, description).
+PHASES = (("onset", "in contact, < 0.5 s after its onset"), ("contact", "in contact, later"),
+          ("release", "free, < 0.5 s after the contact released"), ("free", "free, later"))
+#: Bins (samples since the last tendon friction reversal) of `path_phases`' profile.
+SINCE_BINS = (0, 10, 25, 50, 100, 10 ** 9)
+
+
+def path_phases(err: np.ndarray, rec: Any, rows: np.ndarray, after: int = 25) -> dict[str, Any]:
+    """RMSE (N) of the force-vector error by phase of the loading path and by time since a friction reversal.
+
+    Phases from the twin's contact flag (x_contact): contact onset (the load rises from zero), contact, release
+    (the load has just returned to zero: seed 004's case where static friction keeps the tension up) and free
+    motion later; the profile bins the error by samples since the last tendon friction reversal
+    (`friction_reversals`). `err` [len(rows), 2] is the error on `rows` of `rec`.
+    """
+    c = np.asarray(rec.extra["x_contact"]) > 0.5
+    n = len(c)
+    onsets = np.nonzero(~c[:-1] & c[1:])[0] + 1
+    releases = np.nonzero(c[:-1] & ~c[1:])[0] + 1
+    s_on, s_rel = samples_since(onsets, n)[rows], samples_since(releases, n)[rows]
+    cc = c[rows]
+    masks = {"onset": cc & (s_on < after), "contact": cc & (s_on >= after), "release": ~cc & (s_rel < after),
+             "free": ~cc & (s_rel >= after)}
+    e2 = np.sum(np.asarray(err) ** 2, axis=1)
+
+    def rmse(m: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(e2[m]))) if m.any() else float("nan")
+
+    since = samples_since(friction_reversals(rec), n)[rows]
+    bins = [(a, b) for a, b in zip(SINCE_BINS[:-1], SINCE_BINS[1:], strict=True)]
+    return {"phases": {k: rmse(m) for k, m in masks.items()},
+            "phase_fraction": {k: float(m.mean()) for k, m in masks.items()},
+            "since_friction_reversal": [rmse((since >= a) & (since < b)) for a, b in bins],
+            "since_fraction": [float(np.mean((since >= a) & (since < b))) for a, b in bins]}
+
+
 def _quadratic(x: np.ndarray) -> np.ndarray:
     cols = [np.ones(len(x)), *x.T] + [x[:, i] * x[:, j] for i in range(x.shape[1]) for j in range(i, x.shape[1])]
     return np.stack(cols, axis=1)
@@ -354,8 +402,9 @@ def stand_in_path_dependence(effects: str, train_s: float = 150.0, test_s: float
                              ) -> dict[str, Any]:
     """Linear stand-ins (ridge on quadratic features): memoryless vs with a 10-sample history (tests/sim).
 
-    Returns their RMSE of the force vector, the memoryless residual's branch split per tendon and its RMSE near
-    tension reversals vs elsewhere, on a separate recording.
+    Returns their RMSE of the force vector, the memoryless residual's branch split per tendon, its RMSE near
+    tension reversals vs elsewhere, and both residuals by phase of the loading path (`path_phases`), on a
+    separate recording.
     """
     tr, te = simulate(train_s, seed, effects), simulate(test_s, seed + 1, effects)
 
@@ -377,7 +426,9 @@ def stand_in_path_dependence(effects: str, train_s: float = 150.0, test_s: float
             "rmse_history": float(np.sqrt(np.mean(np.sum(res["history"] ** 2, axis=1)))),
             "branch_split_memoryless": branch_split(res["memoryless"], tension),
             "branch_split_history": branch_split(res["history"], tension),
-            "reversal_memoryless": reversal_split(res["memoryless"], reversal_mask(tension))}
+            "reversal_memoryless": reversal_split(res["memoryless"], reversal_mask(tension)),
+            "phases_memoryless": path_phases(res["memoryless"], te, np.arange(te.n_samples)),
+            "phases_history": path_phases(res["history"], te, np.arange(te.n_samples))}
 
 
 # --- the benchmark -------------------------------------------------------------------------------------------------
@@ -490,6 +541,7 @@ def run_continuum_bench(bc: ContinuumBenchConfig) -> dict[str, Any]:
     # --- reversals of the loading path ----------------------------------------------------------------------------
     near = reversal_mask(test.x[:, 2:6])
     reversal = {label: reversal_split(p[scored] - test.y[scored], near[scored]) for label, p in preds_test.items()}
+    phases = {label: path_phases(p[scored] - test.y[scored], test_rec, scored) for label, p in preds_test.items()}
     bc.log("friction-off control: MLP and the sweep GRU on the frictionless twin")
     off_effects = (bc.effects + "," if bc.effects else "@realistic,") + "friction(mu=0)"
     off_train = data_from_recordings([simulate(plan.sweep_train_s, TRAIN_SEED + 10 + s, off_effects)])
@@ -516,7 +568,8 @@ def run_continuum_bench(bc: ContinuumBenchConfig) -> dict[str, Any]:
             row[LABELS[kind]] = {"test": force_metrics(p[rows_ctl], te_d.y[rows_ctl]),
                                  "reversal": reversal_split(p[rows_ctl] - te_d.y[rows_ctl], near_ctl),
                                  "branch_split": branch_split(p[rows_ctl] - te_d.y[rows_ctl],
-                                                              te_d.x[rows_ctl, 2:6])}
+                                                              te_d.x[rows_ctl, 2:6]),
+                                 "phases": path_phases(p[rows_ctl] - te_d.y[rows_ctl], te_rec, rows_ctl)}
         control[fr_label] = row
 
     # --- window-length sweep ----------------------------------------------------------------------------------------
@@ -550,7 +603,8 @@ def run_continuum_bench(bc: ContinuumBenchConfig) -> dict[str, Any]:
                    "holdout_rows": [a, b], "seeds": {"train": TRAIN_SEED + s, "val": VAL_SEED + s,
                                                      "test": TEST_SEED + s},
                    "train_samples": len(train), "test_samples": len(test)},
-        "table1": table, "reversal": reversal, "reversal_control": control, "stand_in": stand_in,
+        "table1": table, "reversal": reversal, "path_phases": phases, "reversal_control": control,
+        "stand_in": stand_in,
         "reversal_definition": "within 25 samples (0.5 s) after a turning point (> 0.3 N back) of any of the 4 "
                                "measured tensions",
         "window_sweep": sweep, "misalignment": mis, "flops": flops, "real": real, "plots": plots,
@@ -800,6 +854,40 @@ def render_markdown(res: dict[str, Any]) -> str:
         L.append("")
         L.append(f"MLP near/elsewhere ratio {on:.2f} with friction vs {off:.2f} without: its error is {verdict} "
                  "concentrated near loading-path reversals than the frictionless twin's.")
+    if res.get("path_phases"):
+        L.append("")
+        L.append("**Where the error is, by phase of the loading path** (twin ground truth: contact flag; tendon "
+                 "friction reversals = sign changes of proximal minus distal tension) — RMSE of the force-vector "
+                 "error (N), separate recording")
+        L.append("")
+        ph = next(iter(res["path_phases"].values()))
+        head = [desc for _, desc in PHASES]
+        bins = [f"{a}-{b}" if b < 10 ** 8 else f">= {a}" for a, b in zip(SINCE_BINS[:-1], SINCE_BINS[1:],
+                                                                          strict=True)]
+        L.append("| estimator | " + " | ".join(head) + " | " + " | ".join(
+            f"{b} samples after a friction reversal" for b in bins) + " |")
+        L.append("|---|" + "---|" * (len(head) + len(bins)))
+        L.append("| share of samples | " + " | ".join(f"{ph['phase_fraction'][k]:.2f}" for k, _ in PHASES) + " | "
+                 + " | ".join(f"{v:.2f}" for v in ph["since_fraction"]) + " |")
+
+        def row(label: str, r: dict[str, Any]) -> str:
+            return (f"| {label} | " + " | ".join(_f(r["phases"][k]) for k, _ in PHASES) + " | "
+                    + " | ".join(_f(v) for v in r["since_friction_reversal"]) + " |")
+
+        for label, r in res["path_phases"].items():
+            L.append(row(label, r))
+        for fr, rows in res["reversal_control"].items():
+            for label, r in rows.items():
+                if "phases" in r:
+                    L.append(row(f"control, {fr}: {label}", r["phases"]))
+    st = res.get("stand_in")
+    if st:
+        L.append("")
+        L.append("Linear stand-ins (ridge on quadratic features; `stand_in_path_dependence`): memoryless vs with a "
+                 "10-sample history, force-vector RMSE (N) and the memoryless error's branch split per tendon "
+                 "(mean error along the tendon on its falling minus rising tension branch, N): " + "; ".join(
+                     f"{fr}: {_f(v['rmse_memoryless'])} vs {_f(v['rmse_history'])}, split "
+                     + ", ".join(f"{x:+.3f}" for x in v["branch_split_memoryless"]) for fr, v in st.items()) + ".")
     L.append("")
     L.append("**FLOPs per prediction** (one window; multiply-add = 2) — single estimator vs the two decoupled "
              "half-width sub-estimators (seed 004 Fig. 10: about 50 % fewer)")

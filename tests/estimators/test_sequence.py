@@ -147,7 +147,15 @@ def test_turning_points_and_reversal_mask():
 
 # --- why a window: the loading path (seed 004 Fig. 2) ---------------------------------------------------------------
 
-def test_memoryless_error_follows_the_loading_path_branch_only_with_friction():
+@pytest.fixture(scope="module")
+def stand_ins():
+    """Ridge stand-ins (memoryless, 10-sample history) on the realistic twin with and without tendon friction."""
+    from service.bench.continuum import stand_in_path_dependence
+
+    return {"on": stand_in_path_dependence(""), "off": stand_in_path_dependence("@realistic,friction(mu=0)")}
+
+
+def test_memoryless_error_follows_the_loading_path_branch_only_with_friction(stand_ins):
     """Seed 004's reason: with tendon-sheath friction the same tendon readings belong to different forces on the
     loading and unloading branches (its Fig. 2), so a memoryless estimator's error flips sign where the loading
     path reverses: along every tendon it under-reads on the rising-tension branch and over-reads on the falling
@@ -155,15 +163,32 @@ def test_memoryless_error_follows_the_loading_path_branch_only_with_friction():
     and history adds nothing. Stand-ins: ridge regressions on quadratic features (the bench trains the networks).
     On this twin the memoryless error is not larger in magnitude near the reversals (the bench reports that
     split, `reversal_memoryless` here)."""
-    from service.bench.continuum import stand_in_path_dependence
-
-    on = stand_in_path_dependence("")
-    off = stand_in_path_dependence("@realistic,friction(mu=0)")
+    on, off = stand_ins["on"], stand_ins["off"]
     assert np.all(np.array(on["branch_split_memoryless"]) > 0.03), on  # N, each of the 4 tendons
     assert np.all(np.abs(off["branch_split_memoryless"]) < 0.015), off
     assert np.all(np.abs(on["branch_split_history"]) < 0.5 * np.array(on["branch_split_memoryless"])), on
     assert on["rmse_history"] < 0.8 * on["rmse_memoryless"] and on["rmse_memoryless"] > 2.0 * off["rmse_memoryless"]
     assert off["rmse_history"] > 0.9 * off["rmse_memoryless"]
+
+
+def test_memoryless_error_stays_after_the_load_returns_to_zero_only_with_friction(stand_ins):
+    """Seed 004's example of the reason (its Fig. 2b and §Results): when the contact force returns to zero the
+    tendon-sheath friction keeps the tensions where the load left them (the band F_f), so a memoryless estimator
+    reads a force that is not there. On the twin (ground-truth contact flag): in the first 0.5 s after the contact
+    is released, and in free motion later, its error is several times the frictionless twin's, where free
+    motion is read almost exactly; a 10-sample history takes a good part of it away, and adds nothing without
+    friction. (The error does not decay within 0.5 s of the release: the tendons stay on their branch until they
+    slide again.)"""
+    on, off = stand_ins["on"], stand_ins["off"]
+    mem_on, mem_off = on["phases_memoryless"]["phases"], off["phases_memoryless"]["phases"]
+    hist_on, hist_off = on["phases_history"]["phases"], off["phases_history"]["phases"]
+    assert on["phases_memoryless"]["phase_fraction"]["release"] > 0.03  # the recording has releases
+    for phase in ("release", "free"):  # N, force-vector RMSE; the true force is zero in both
+        assert mem_on[phase] > 5.0 * mem_off[phase], (phase, mem_on, mem_off)
+        assert hist_on[phase] < 0.8 * mem_on[phase], (phase, hist_on, mem_on)
+        assert hist_off[phase] > 0.9 * mem_off[phase], (phase, hist_off, mem_off)
+    # In contact the friction adds less, relative to what the frictionless twin already misses there.
+    assert mem_on["contact"] / mem_off["contact"] < 0.5 * mem_on["free"] / mem_off["free"], (mem_on, mem_off)
 
 
 def test_bundle_session_through_the_loader_equals_the_offline_batch(trained, recording, tmp_path):

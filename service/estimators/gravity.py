@@ -59,6 +59,33 @@ def payload_torque(phys: Physics, q: np.ndarray, gravity_base: np.ndarray, load_
     return -phys.external_torque(q, F, "flange")
 
 
+class PointMassTerms:
+    """The weight-only parts of seed 000 eq. 21 for fixed weights w [n] (kg), computed once.
+
+    W_j = sum_{i>=j} w_i and the prismatic mask; `torque(frames, g)` then evaluates tau_0 for any batch (see
+    `point_mass_torque`).
+    """
+
+    __slots__ = ("w", "W", "prismatic", "any_prismatic")
+
+    def __init__(self, weights_kg: np.ndarray, prismatic: np.ndarray):
+        self.w = np.array(weights_kg, dtype=float)
+        self.W = np.cumsum(self.w[::-1])[::-1]  # [n]
+        self.prismatic = np.asarray(prismatic, dtype=bool)
+        self.any_prismatic = bool(np.any(self.prismatic))
+
+    def torque(self, frames: np.ndarray, gravity_base: np.ndarray) -> np.ndarray:
+        origins = frames[:, :, :3, 3]  # [N, n+1, 3]: o_1..o_n, then the flange
+        axes = frames[:, :-1, :3, 2]  # [N, n, 3]
+        C = np.cumsum((self.w[None, :, None] * origins[:, 1:])[:, ::-1], axis=1)[:, ::-1]  # [N, n, 3]
+        lever = C - self.W[None, :, None] * origins[:, :-1]
+        revolute = -np.einsum("nk,njk->nj", gravity_base, cross3(axes, lever))
+        if not self.any_prismatic:
+            return revolute
+        linear = -self.W[None, :] * np.einsum("nk,njk->nj", gravity_base, axes)
+        return np.where(self.prismatic[None, :], linear, revolute)
+
+
 def point_mass_torque(frames: np.ndarray, gravity_base: np.ndarray, weights_kg: np.ndarray,
                       prismatic: np.ndarray) -> np.ndarray:
     """Seed 000 eq. 21 (`PointMassGravity`) from joint frames already computed, vectorised over samples and joints.
@@ -66,18 +93,9 @@ def point_mass_torque(frames: np.ndarray, gravity_base: np.ndarray, weights_kg: 
     tau_j = -g·(z_j × sum_{i>=j} w_i (p_{i+1} - o_j)) = -g·(z_j × (C_j - W_j o_j)) with W_j = sum_{i>=j} w_i and
     C_j = sum_{i>=j} w_i p_{i+1}; a prismatic joint: -W_j g·z_j. frames [N, n+1, 4, 4] from the base frame
     (joints 1..n, then the flange; m), gravity_base [N, 3] m/s² in base axes, weights kg; tau in N·m (N).
+    Every operation is per sample, so a sample gets the same numbers alone or in a batch.
     """
-    origins = frames[:, :, :3, 3]  # [N, n+1, 3]: o_1..o_n, then the flange
-    axes = frames[:, :-1, :3, 2]  # [N, n, 3]
-    w = np.asarray(weights_kg, dtype=float)
-    W = np.cumsum(w[::-1])[::-1]  # [n]
-    C = np.cumsum((w[None, :, None] * origins[:, 1:])[:, ::-1], axis=1)[:, ::-1]  # [N, n, 3]
-    lever = C - W[None, :, None] * origins[:, :-1]
-    revolute = -np.einsum("nk,njk->nj", gravity_base, cross3(axes, lever))
-    if not np.any(prismatic):
-        return revolute
-    linear = -W[None, :] * np.einsum("nk,njk->nj", gravity_base, axes)
-    return np.where(prismatic[None, :], linear, revolute)
+    return PointMassTerms(weights_kg, prismatic).torque(frames, gravity_base)
 
 
 class GravityModel:
@@ -133,9 +151,19 @@ class PointMassGravity(GravityModel):
 
     def __init__(self, robot: Robot, weights_kg: np.ndarray | None = None):
         super().__init__(robot)
-        self.weights_kg = np.zeros(robot.dof) if weights_kg is None else np.asarray(weights_kg, dtype=float)
-        self.fit_info: PointMassFit | None = None
         self._prismatic = robot.is_prismatic
+        self.weights_kg = np.zeros(robot.dof) if weights_kg is None else weights_kg
+        self.fit_info: PointMassFit | None = None
+
+    @property
+    def weights_kg(self) -> np.ndarray:
+        """The imaginary masses w_1..w_n (kg), read-only: assign a new array to change them."""
+        return self._terms.w
+
+    @weights_kg.setter
+    def weights_kg(self, value: np.ndarray) -> None:
+        self._terms = PointMassTerms(value, self._prismatic)
+        self._terms.w.flags.writeable = False
 
     def regressor(self, q: np.ndarray, gravity_base: np.ndarray | None = None) -> np.ndarray:
         """A(q, g) [N, n, n] with tau_0 = A w."""
@@ -192,7 +220,7 @@ class PointMassGravity(GravityModel):
 
     def from_frames(self, frames: np.ndarray, gravity_base: np.ndarray) -> np.ndarray:
         """tau_0 (N·m) from joint frames [N, n+1, 4, 4] already computed (`Physics.joint_frames`), g [N, 3]."""
-        return point_mass_torque(frames, gravity_base, self.weights_kg, self._prismatic)
+        return self._terms.torque(frames, gravity_base)
 
     def to_dict(self) -> dict[str, object]:
         return {"kind": self.kind, "weights_kg": [float(w) for w in self.weights_kg]}

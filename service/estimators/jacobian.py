@@ -85,8 +85,7 @@ class JacobianSolver:
         k = self.k
         s = self._padded(s)
         proj = np.einsum("nij,nj->ni", Vt[:, :k, :], tau_ext)  # V^T tau_ext, first k components
-        sk = s[:, :k]
-        gain = np.divide(sk, sk**2 + self.damping2, out=np.zeros_like(sk), where=sk > 0)
+        gain = self._gain(s[:, :k])
         F = np.einsum("nij,nj->ni", U if k == 6 else U[:, :, :k], gain * proj)
         return F, s, U, self._flags(s), self._sigma(U, gain)
 
@@ -94,9 +93,20 @@ class JacobianSolver:
         """The observability report alone: (s [N, 6], U [N, 6, 6], flags [N] int64, sigma or None)."""
         U, s, _Vt = svd_full(J)
         s = self._padded(s)
-        sk = s[:, :self.k]
-        gain = np.divide(sk, sk**2 + self.damping2, out=np.zeros_like(sk), where=sk > 0)
+        gain = self._gain(s[:, :self.k]) if self.intervals is not None else None
         return s, U, self._flags(s), self._sigma(U, gain)
+
+    def _gain(self, sk: np.ndarray) -> np.ndarray:
+        """s / (s² + lambda²), 0 where s = 0 (the same value either branch computes)."""
+        denom = sk**2 if self.damping2 == 0.0 else sk**2 + self.damping2  # x + 0.0 == x for x >= 0
+        smallest = sk[:, -1]
+        if smallest.shape[0] == 1:
+            positive = bool(smallest[0] > 0)
+        else:
+            positive = bool((smallest > 0).all())  # s is descending: the last one is the smallest
+        if positive:
+            return sk / denom
+        return np.divide(sk, denom, out=np.zeros_like(sk), where=sk > 0)
 
     def _padded(self, s: np.ndarray) -> np.ndarray:
         if self.k < 6:  # fewer joints than wrench axes: the missing directions are unobservable
@@ -105,12 +115,16 @@ class JacobianSolver:
 
     @staticmethod
     def _flags(s: np.ndarray) -> np.ndarray:
-        # s is in descending order (LAPACK's), so the smallest ratio s_i / s_max is the last one.
-        weak = s[:, -1] / np.maximum(s[:, 0], 1e-300) < WEAK_DIRECTION_RATIO
-        return weak.astype(np.int64) * FLAG_NEAR_SINGULAR
+        # s is in descending order (LAPACK's), so the smallest ratio s_i / s_max is the last one. One sample: the
+        # same IEEE division and comparison on Python floats, without three small-array operations.
+        if s.shape[0] == 1:
+            weak = float(s[0, -1]) / max(float(s[0, 0]), 1e-300) < WEAK_DIRECTION_RATIO
+            return np.array([FLAG_NEAR_SINGULAR if weak else 0], dtype=np.int64)
+        weak_rows = s[:, -1] / np.maximum(s[:, 0], 1e-300) < WEAK_DIRECTION_RATIO
+        return weak_rows.astype(np.int64) * FLAG_NEAR_SINGULAR
 
-    def _sigma(self, U: np.ndarray, gain: np.ndarray) -> np.ndarray | None:
-        if self.intervals is None:
+    def _sigma(self, U: np.ndarray, gain: np.ndarray | None) -> np.ndarray | None:
+        if self.intervals is None or gain is None:
             return None
         if self.k < 6:
             gain = np.concatenate([gain, np.zeros((gain.shape[0], 6 - self.k))], axis=1)

@@ -210,7 +210,7 @@ class StaticDNNEstimator(Estimator):
               frames: np.ndarray, J: np.ndarray) -> np.ndarray:
         """tau_0 = gravity model + declared payload (N·m) for validated q [N, n], g [N, 3], reusing frames and J."""
         if isinstance(self.gravity, PointMassGravity):
-            tau0 = point_mass_torque(frames, g, self.gravity.weights_kg, self._prismatic)
+            tau0 = self.gravity.from_frames(frames, g)
         else:
             tau0 = self.gravity.predict_unchecked(q, g)
         if load_mass is not None and load_mass.any():

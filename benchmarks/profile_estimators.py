@@ -1,6 +1,7 @@
 """Where one single-sample estimator step spends its time, for the shipped bundles (performance follow-up of issue 5).
 
     python benchmarks/profile_estimators.py [--bundles iiwa7/pfem-1,...] [--n 3000] [--top 12] [--no-profile]
+    python benchmarks/profile_estimators.py --baseline DIR [--rounds 2] [--record]
 
 For each bundle (default: iiwa7 pfem-1, dls-1, static-dnn-1 and heavy6 residual-1) it builds the estimator from
 models/, feeds it 1-sample JointInputs the way the streaming layer does (already validated arrays, one session per
@@ -10,7 +11,10 @@ stream), and reports:
 - batch throughput of `estimate` on 20,000 samples;
 - a cProfile breakdown of the steps (cumulative time per function, the top `--top` entries), which names the
   Python-level costs (validation, SVD, einsum, Pinocchio calls, dataclass construction).
-Numbers go to stdout only; bench_service.py records the service figures in RESULTS.md.
+`--baseline DIR` compares with another copy of the code (e.g. `git archive` of the commit before a change, with
+this script copied in): each round times the baseline, then this tree, in child processes, alternating, so both
+see the same machine load; `--record` writes that comparison to RESULTS.md (section `estimator-step`).
+bench_service.py records the service figures.
 """
 
 from __future__ import annotations
@@ -18,9 +22,12 @@ from __future__ import annotations
 import argparse
 import cProfile
 import io
+import json
 import os
 import pstats
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -85,14 +92,13 @@ def step_wall_us(step, inputs: list) -> tuple[float, float]:
     return float(np.median(lat)), float(np.percentile(lat, 99))
 
 
-def profile_bundle(path: Path, n: int, top: int, profile: bool) -> str:
+def measure_bundle(path: Path, n: int) -> tuple[dict, object, list]:
     from service.bundles.load import load_bundle
 
     bundle = load_bundle(path)
     est, robot = bundle.estimator, bundle.robot
     inputs = one_sample_inputs(robot, n)
-    session = est.session()
-    step = session.step
+    step = est.session().step
     for x in inputs[:200]:  # warm-up (allocations, ONNX first runs)
         step(x)
     cpu = step_cpu_us(step, inputs)
@@ -102,9 +108,17 @@ def profile_bundle(path: Path, n: int, top: int, profile: bool) -> str:
     t = time.perf_counter()
     est.estimate(batch)
     per_s = batch.n_samples / (time.perf_counter() - t)
-    lines = [f"## {path.parent.name}/{path.name} ({bundle.manifest.kind}, {type(est).__name__})",
-             f"single-sample step: {cpu:.1f} µs CPU (least over 5 passes of {n}); wall median {med:.1f} µs, "
-             f"p99 {p99:.1f} µs; batch estimate of 20,000: {per_s:,.0f} samples/s"]
+    info = {"kind": bundle.manifest.kind, "estimator": type(est).__name__, "cpu_us": cpu, "median_us": med,
+            "p99_us": p99, "batch_per_s": per_s}
+    return info, step, inputs
+
+
+def profile_bundle(path: Path, n: int, top: int, profile: bool) -> str:
+    info, step, inputs = measure_bundle(path, n)
+    lines = [f"## {path.parent.name}/{path.name} ({info['kind']}, {info['estimator']})",
+             f"single-sample step: {info['cpu_us']:.1f} µs CPU (least over 5 passes of {n}); wall median "
+             f"{info['median_us']:.1f} µs, p99 {info['p99_us']:.1f} µs; batch estimate of 20,000: "
+             f"{info['batch_per_s']:,.0f} samples/s"]
     if profile:
         prof = cProfile.Profile()
         prof.enable()
@@ -120,6 +134,55 @@ def profile_bundle(path: Path, n: int, top: int, profile: bool) -> str:
     return "\n".join(lines)
 
 
+def child_run(tree: Path, args: argparse.Namespace) -> dict:
+    """This script's --json timings of the code in `tree` (a child process importing `service` from there)."""
+    with tempfile.NamedTemporaryFile(suffix=".json") as tmp:
+        cmd = [sys.executable, str(tree / "benchmarks" / "profile_estimators.py"), "--json", tmp.name, "--bundles",
+               args.bundles, "--models", str(Path(args.models).resolve()), "--n", str(args.n)]
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+        if res.returncode != 0:
+            raise RuntimeError(f"timing {tree} failed: {res.stderr[-2000:]}")
+        return json.loads(Path(tmp.name).read_text())
+
+
+def compare(args: argparse.Namespace) -> str:
+    """Alternating baseline / this-tree runs; a markdown table of the least CPU per step and the batch rate."""
+    baseline = Path(args.baseline).resolve()
+    runs: dict[str, list[dict]] = {"baseline": [], "this": []}
+    loads = []
+    for r in range(args.rounds):
+        for label, tree in (("baseline", baseline), ("this", ROOT)):
+            print(f"round {r + 1}/{args.rounds}: {label} ({tree}) ...", flush=True)
+            loads.append(os.getloadavg()[0])
+            out = child_run(tree, args)
+            if not out["service"].startswith(str(tree)):
+                raise RuntimeError(f"the child imported service from {out['service']}, not from {tree}")
+            runs[label].append(out)
+    loads.append(os.getloadavg()[0])
+    lines = [f"Single-sample step of each shipped bundle's estimator as a stream session calls it (1-sample "
+             f"JointInputs, already validated), least thread-CPU µs per step over 5 passes of {args.n} poses, and "
+             f"wall-clock median / p99 of single steps; batch: `estimate` on 20,000 samples, one core. Baseline: "
+             f"{args.baseline_label}; after: this tree. {args.rounds} rounds, baseline and after alternating (each "
+             f"cell: the per-round values, best first). Load average (1 min) during the runs: "
+             f"{min(loads):.1f} to {max(loads):.1f} on {os.cpu_count()} cores (other jobs shared the machine).",
+             "",
+             "| bundle | step CPU µs before | after | wall median µs before | after | wall p99 µs before | after "
+             "| batch samples/s before | after |",
+             "|---|---|---|---|---|---|---|---|---|"]
+
+    def cells(label: str, name: str, key: str, best_low: bool = True, fmt: str = "{:.1f}") -> str:
+        values = sorted((run["bundles"][name][key] for run in runs[label]), reverse=not best_low)
+        return " / ".join(fmt.format(v) for v in values)
+
+    for name in args.bundles.split(","):
+        row = [name]
+        for key, low, fmt in (("cpu_us", True, "{:.1f}"), ("median_us", True, "{:.1f}"), ("p99_us", True, "{:.0f}"),
+                              ("batch_per_s", False, "{:,.0f}")):
+            row += [cells("baseline", name, key, low, fmt), cells("this", name, key, low, fmt)]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--bundles", default=DEFAULT, help=f"robot/version list under models/ (default {DEFAULT})")
@@ -127,7 +190,31 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=3000, help="single-sample steps per pass")
     parser.add_argument("--top", type=int, default=12)
     parser.add_argument("--no-profile", action="store_true", help="timings only")
+    parser.add_argument("--json", default=None, help=argparse.SUPPRESS)  # child mode: timings to this file
+    parser.add_argument("--baseline", default=None, help="another copy of the code to compare with")
+    parser.add_argument("--baseline-label", default="the baseline tree",
+                        help="what the baseline is, for the report (e.g. 'commit 0db52dd')")
+    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--record", action="store_true", help="with --baseline: write RESULTS.md section")
     args = parser.parse_args()
+    if args.json:
+        import service
+
+        out = {"service": str(Path(service.__file__).resolve().parent), "bundles": {}}
+        for name in args.bundles.split(","):
+            out["bundles"][name] = measure_bundle(Path(args.models) / name, args.n)[0]
+        Path(args.json).write_text(json.dumps(out))
+        return
+    if args.baseline:
+        body = compare(args)
+        print(body)
+        if args.record:
+            sys.path.insert(0, str(ROOT / "benchmarks"))
+            from results import command_line, write_section
+
+            write_section("estimator-step", "Estimator single-sample step and batch rate, before / after",
+                          command_line(), body)
+        return
     print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} on {os.cpu_count()} cores", flush=True)
     for name in args.bundles.split(","):
         print(profile_bundle(Path(args.models) / name, args.n, args.top, not args.no_profile), flush=True)

@@ -42,6 +42,14 @@ PLOT_POINTS = 20_000
 SETTLING_TOLERANCE = 1.5
 #: Candidates of the friction held at rest (static recordings).
 HELD = ("coulomb", "load_friction")
+#: Confirmation on the held-out part (its blocks took no part in the choice): where the remainder is still
+#: unexplained, a named effect (an own-joint effect: each of its joints) must explain at least this share of the
+#: held-out gap above the noise floor at the joints it acts on. Less is what an effect outside the library projects
+#: onto a candidate's columns — significant with enough samples, but not an explanation; it is withdrawn.
+WITHDRAW_FRACTION = 0.2
+#: A joint counts as acted on by a cross-joint effect when the effect moves its held-out prediction by this share of
+#: the joint's gap above the noise floor (mean square).
+TOUCH_FRACTION = 0.01
 #: Effects whose parameters are physically non-negative (friction levels, play, hysteresis, stiffness).
 NONNEG_PARAMS = ("coulomb", "viscous", "stribeck", "load_friction", "backlash", "elasticity")
 
@@ -136,6 +144,7 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
     t0 = lap("candidates", t0)
     selector = Selector(prep, cands, grams, min_gain=min_gain, min_t=min_t)
     sel = selector.run()
+    sel = _confirm(selector, sel, prep)
     t0 = lap("selection", t0)
     named_effects = [_describe(t, sel, prep) for t in sel.terms]
     after = sel.residual
@@ -170,8 +179,13 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
                               f"effects) on cross-validated held-out blocks, with a block t or Wilcoxon z >= "
                               f"{min_t:g}; among options within one standard error (or {100 * min_gain:g} %) of the "
                               "best, the fewest coefficients; the twin is re-simulated after each step; a backward "
-                              "check drops what no longer earns its place, nested friction models get one name, and "
-                              "joints without a significant coefficient are dropped",
+                              "check drops what no longer earns its place, nested friction models get one name, "
+                              "joints without a significant coefficient are dropped, and so are joints where an "
+                              "effect's physically non-negative parameter (friction level, play, compliance) comes "
+                              f"out negative; last, on the held-out part, where the gap stays unexplained an effect "
+                              f"(each joint of a per-joint effect, and the per-joint effects at one joint together) "
+                              f"must explain >= {100 * WITHDRAW_FRACTION:g} % of the gap above the noise floor where "
+                              "it acts, or it is withdrawn",
                       "steps": sel.steps, "dropped": sel.dropped,
                       "twin_simulations": selector.twin.calls},
         "not_applicable": [{"effect": u.name, "reason": u.reason} for u in unavailable],
@@ -321,6 +335,88 @@ def _rank_row(s: Any, cands: list[Any], prep: Prepared) -> dict[str, Any]:
         except Exception:  # noqa: BLE001 - a ranking row never fails the report
             row["params_alone"] = {}
     return row
+
+
+def _confirm(selector: Selector, sel: Selection, prep: Prepared) -> Selection:
+    """Withdraw named effects that explain too little of the held-out gap where it stays unexplained.
+
+    Per unit (an own-joint effect at one joint, or a whole cross-joint effect): its held-out gain is the drop in
+    mean square residual at its joints when it is added to the others (exact re-simulation, parameters as fitted
+    on the fitting part), as a share of the nominal gap above the noise floor there. A unit with a gain below
+    WITHDRAW_FRACTION at joints whose remainder is still above the unexplained threshold (the settling fraction of
+    static friction subtracted) is withdrawn, the worst first, and the rest refitted. Returns `sel` updated.
+    """
+    from service.diagnosis.selection import weights_for
+
+    hold = prep.holdout
+    noise2 = np.zeros(prep.dof) if prep.noise is None else np.asarray(prep.noise, float) ** 2
+    scale = np.maximum(np.sqrt(np.mean(prep.measured**2, axis=0)), 1e-300)
+    ms_before = np.mean(prep.residual[hold] ** 2, axis=0)
+    excess_before = np.maximum(ms_before - noise2, 1e-18 * scale**2)
+    terms = sel.terms
+    pred = sel.prediction
+    withdrawn = False
+    for _ in range(4 * max(1, len(terms))):
+        if not terms:
+            break
+        ms_after = np.mean((prep.measured - pred)[hold] ** 2, axis=0)
+        settle = _settling(prep, terms)
+        settle = np.zeros(prep.dof) if settle is None else settle
+        open_j = ((ms_after - noise2 - SETTLING_TOLERANCE * settle > UNEXPLAINED_FRACTION * ms_before)
+                  & (ms_after > UNEXPLAINED_NOISE_FACTOR**2 * noise2) & (ms_before > (1e-9 * scale) ** 2))
+        if not open_j.any():
+            break
+        units = [[u] for u in selector._units(terms)]
+        # Own-joint effects at one joint together too: two that cancel each other each look indispensable.
+        for j in range(prep.dof):
+            at_j = [(i, m & (terms[i].cand.coef_joint == j)) for i, m in selector._units(terms)
+                    if terms[i].cand.coef_joint is not None and np.any(m & (terms[i].cand.coef_joint == j))]
+            if len(at_j) > 1:
+                units.append(at_j)
+        worst = None
+        for group in units:
+            rest = [o.copy() for o in terms]
+            for i, unit in group:
+                rest[i].mask = rest[i].mask & ~unit
+                rest[i].theta = np.where(rest[i].mask, rest[i].theta, 0.0)
+            rest = [o for o in rest if o.mask.any()]
+            p_without = selector.twin.predict(rest) if rest else prep.nominal
+            ms_without = np.mean((prep.measured - p_without)[hold] ** 2, axis=0)
+            own = [terms[i].cand.coef_joint for i, _ in group]
+            if all(c is not None for c in own):
+                J = np.array(sorted({int(j) for (i, unit), c in zip(group, own, strict=True) for j in c[unit]}))
+            else:
+                moved = np.mean((p_without - pred)[hold] ** 2, axis=0)
+                J = np.flatnonzero(moved > TOUCH_FRACTION * excess_before)
+            if len(J) == 0 or not open_j[J].any():
+                continue
+            gain = float(np.mean((ms_without[J] - ms_after[J]) / excess_before[J]))
+            if gain < WITHDRAW_FRACTION and (worst is None or gain < worst[0]):
+                worst = (gain, group, J)
+        if worst is None:
+            break
+        gain, group, J = worst
+        names = sorted({terms[i].cand.name for i, _ in group})
+        they = len(names) > 1
+        sel.dropped.append({"effect": ", ".join(names), "joints": [f"j{j + 1}" for j in J], "holdout_gain": gain,
+                            "why": f"withdrawn: on the held-out part {'they explain' if they else 'it explains'} "
+                                   f"{100 * gain:.1f} % of the gap above the noise floor where "
+                                   f"{'they act' if they else 'it acts'} (< {100 * WITHDRAW_FRACTION:g} %) while most "
+                                   "of that gap stays unexplained: a projection of something outside the library"})
+        for i, unit in group:
+            terms[i].mask = terms[i].mask & ~unit
+            terms[i].theta = np.where(terms[i].mask, terms[i].theta, 0.0)
+        terms[:] = [t for t in terms if t.mask.any()]
+        r = prep.measured - pred
+        w = weights_for(r[prep.rows], selector.fit_rows, selector.floor)
+        pred = selector.refine(terms, w) if terms else prep.nominal.copy()
+        withdrawn = True
+    if not withdrawn:
+        return sel
+    r = prep.measured - pred
+    w = weights_for(r[prep.rows], selector.fit_rows, selector.floor)
+    boot, post = selector._bootstrap(terms, r, w)
+    return Selection(terms, sel.ranking, sel.steps, sel.dropped, r, pred, w, boot, post, selector.twin.calls)
 
 
 def _settling(prep: Prepared, terms: list[Term]) -> np.ndarray | None:

@@ -519,6 +519,7 @@ class Selector:
         pred = self._backward(terms, pred, dropped)
         pred = self._simplify(terms, pred, dropped)
         pred = self._prune(terms, pred, dropped)
+        pred = self._physical(terms, pred, dropped)
         pred = self._polish(terms, pred)
         r = prep.measured - pred
         w = weights_for(r[rows], self.fit_rows, self.floor)
@@ -727,6 +728,47 @@ class Selector:
                     changed = True
         terms[:] = [t for t in terms if t.mask.any()]
         return self.refine(terms, w) if changed and terms else (pred if not changed else prep.nominal.copy())
+
+    def _physical(self, terms: list[Term], pred: np.ndarray, dropped: list[dict[str, Any]]) -> np.ndarray:
+        """Drop the joints where a named effect ends up with a non-physical parameter, then re-check the rest.
+
+        Physically non-negative coefficients (friction levels, breakaway excess, Dahl level, compliance:
+        `Candidate.nonneg`) below -2 % of their plausible scale after the joint refit mean the effect is not what
+        the data shows at that joint: typically two friction laws at one joint with large opposite levels that
+        cancel into a shape neither law has. Each round drops the worst such joint (most negative relative to its
+        scale), refits, and runs the backward check and the significance pruning again.
+        """
+        for _ in range(2 * self.max_steps):
+            worst = None
+            for i, t in enumerate(terms):
+                c = t.cand
+                if c.nonneg is None or c.coef_joint is None:
+                    continue
+                bad = t.mask & c.nonneg & (t.theta < -0.02 * c.scales)
+                for k in np.flatnonzero(bad):
+                    rel = float(t.theta[k] / c.scales[k])
+                    if worst is None or rel < worst[2]:
+                        worst = (i, int(c.coef_joint[k]), rel, c.labels[k])
+            if worst is None:
+                return pred
+            i, j, rel, label = worst
+            t = terms[i]
+            on = t.mask & (t.cand.coef_joint == j)
+            dropped.append({"effect": t.cand.name, "joints": [f"j{j + 1}"],
+                            "why": f"non-physical once refitted with the others: {label} = "
+                                   f"{t.theta[t.cand.labels.index(label)]:.4g} ({100 * rel:.0f} % of its plausible "
+                                   "scale, must be >= 0)"})
+            t.mask = t.mask & ~on
+            t.theta = np.where(t.mask, t.theta, 0.0)
+            if not t.mask.any():
+                del terms[i]
+            prep = self.prep
+            r = prep.measured - pred
+            w = weights_for(r[prep.rows], self.fit_rows, self.floor)
+            pred = self.refine(terms, w) if terms else prep.nominal.copy()
+            pred = self._backward(terms, pred, dropped)
+            pred = self._prune(terms, pred, dropped)
+        return pred
 
     def _polish(self, terms: list[Term], pred: np.ndarray, points: int = 9) -> np.ndarray:
         """Refine grid parameters (Stribeck velocity, Dahl presliding distance, drift time constant) between points.

@@ -289,3 +289,40 @@ def test_selftest_scores_static_friction_on_its_identifiable_part(iiwa7):
     assert np.sum(part[:, 2] ** 2) / np.sum(gap[:, 2] ** 2) == pytest.approx(0.25, abs=0.04)
     assert np.allclose(part[:, [0, 1, 3, 4, 5, 6]], 0.0, atol=1e-9)
     assert noise_std(iiwa7, floor)[2] == pytest.approx(0.004)
+
+
+def test_library_effect_beside_an_out_of_library_ripple(iiwa7):
+    """A viscous friction the library has plus a gear-mesh ripple it lacks: viscous is named with its value, nothing
+    else is, and the ripple's joints stay unexplained."""
+    rec = _excitation(iiwa7, f"viscous(j3=2.0),{NOISE}", seed=12)
+    ripple = GearMeshRipple(amp=np.array([0.5, 0.7, 0.0, 0.4, 0.0, 0.0, 0.0]), z=np.full(7, 160.0),
+                            phase=np.linspace(0, 3, 7))
+    rec = dataclasses.replace(rec, tau=np.asarray(rec.tau) + ripple.signal(np.asarray(rec.q)), effects=None)
+    report = diagnose(rec, iiwa7)
+    assert report.named == ["viscous"]
+    assert report.effect("viscous")["spec"].startswith("viscous(j3=")
+    assert _param(report, "viscous", "j3") == pytest.approx(2.0, rel=0.05)
+    assert report.verdict == "unexplained"
+    assert {"j1", "j2", "j4"} <= set(report.data["verdict"]["joints"])
+    assert "j3" not in report.data["verdict"]["joints"]
+
+
+@pytest.mark.slow
+def test_heldout_confirmation_withdraws_projections_of_a_ripple(monkeypatch):
+    """heavy6 repeating one working trajectory with a gear-mesh ripple (selftest seed 2, out-of-library case 33):
+    friction, hysteresis, offset and viscous columns fit a few % of the ripple, significantly on the fitting blocks
+    because every repetition shows the same ripple; the held-out confirmation withdraws them."""
+    import service.diagnosis.api as api
+    from service.diagnosis.selftest import case_recording, draw_case
+
+    rng = np.random.default_rng([2, 2024])
+    for _ in range(33):
+        draw_case(rng, True)
+    draw = draw_case(rng, True)
+    assert (draw.robot.id, draw.scenario) == ("heavy6", "heavy-payload")
+    real, _ = case_recording(draw)
+    report = diagnose(real, draw.robot, seed=33)
+    assert report.named == [] and report.verdict == "unexplained"
+    assert any(d["why"].startswith("withdrawn") for d in report.data["selection"]["dropped"])
+    monkeypatch.setattr(api, "WITHDRAW_FRACTION", 0.0)
+    assert diagnose(real, draw.robot, seed=33).named != []

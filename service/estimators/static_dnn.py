@@ -242,19 +242,44 @@ class StaticDNNEstimator(Estimator):
         return eq25_features(q, tau_delta, r_com, frames), tau_delta, frames, J
 
     def network(self, X: np.ndarray) -> np.ndarray:
-        """De-normalised network output [N, 6] for raw eq. 25 feature rows X [N, 14 n + 3] (float64)."""
+        """De-normalised network output [N, 6] for raw eq. 25 feature rows X [N, 14 n + 3] (float64).
+
+        Small batches (the streaming case) reuse per-thread float32 input/output buffers bound to the session once
+        (ONNX Runtime I/O binding: no input/output conversion per call; the same kernels, so the same numbers).
+        """
         N = X.shape[0]
-        buffers = getattr(self._local, "buffers", None)
-        if buffers is None:
-            buffers = self._local.buffers = {}
-        buf = buffers.get(N) if N <= 8 else None
-        if buf is None:
+        if N > 8:
             buf = np.empty((N, self.spec.size), dtype=np.float32)
-            if N <= 8:
-                buffers[N] = buf
+            np.multiply(X - self.x_mean, self.x_inv_std, out=buf, casting="same_kind")
+            y = self.ort.run([self.output_name], {self.input_name: buf})[0]
+            return y.astype(np.float64) * self.y_std + self.y_mean
+        bound = getattr(self._local, "bound", None)
+        if bound is None:
+            bound = self._local.bound = {}
+        entry = bound.get(N)
+        if entry is None:
+            entry = bound[N] = self._bind(N)
+        buf, out, binding = entry
         np.multiply(X - self.x_mean, self.x_inv_std, out=buf, casting="same_kind")
-        y = self.ort.run([self.output_name], {self.input_name: buf})[0]
+        if binding is None:
+            y = self.ort.run([self.output_name], {self.input_name: buf})[0]
+        else:
+            self.ort.run_with_iobinding(binding)
+            y = out
         return y.astype(np.float64) * self.y_std + self.y_mean
+
+    def _bind(self, N: int) -> tuple[np.ndarray, np.ndarray, Any]:
+        """(input buffer [N, d] float32, output buffer [N, 6] float32, an I/O binding of both or None)."""
+        buf = np.zeros((N, self.spec.size), dtype=np.float32)
+        out = np.zeros((N, 6), dtype=np.float32)
+        try:
+            binding = self.ort.io_binding()
+            binding.bind_cpu_input(self.input_name, buf)
+            binding.bind_output(self.output_name, "cpu", 0, np.float32, [N, 6], out.ctypes.data)
+            self.ort.run_with_iobinding(binding)
+        except Exception:  # a network whose output is not [N, 6] float32: plain runs
+            binding = None
+        return buf, out, binding
 
     def _out_of_range(self, X: np.ndarray) -> np.ndarray:
         """[N] bool: a range-checked channel (q, tau_delta, fap: columns of X) outside the training range."""

@@ -272,3 +272,14 @@ def test_non_finite_single_sample_gets_a_clear_error(iiwa, estimator):
     bad_fap = JointInputs(q=inp.q, tau=inp.tau, gravity=inp.gravity, fap=np.array([[0.0, np.inf, 0.0]]))
     with pytest.raises(NonFiniteInput, match="fap"):
         estimator.estimate(bad_fap)
+
+
+def test_bound_network_buffers_give_the_plain_run_numbers(iiwa, estimator):
+    """Small batches run through per-thread buffers bound to the session; larger ones through a plain run."""
+    X = estimator.features(sample_inputs(iiwa, 12, 24))[0]
+    for rows in (slice(0, 1), slice(1, 2), slice(0, 3), slice(0, 12)):
+        x32 = ((X[rows] - estimator.x_mean) * estimator.x_inv_std).astype(np.float32)
+        plain = estimator.ort.run([estimator.output_name], {estimator.input_name: x32})[0]
+        expect = plain.astype(np.float64) * estimator.y_std + estimator.y_mean
+        assert np.array_equal(estimator.network(X[rows]), expect)
+        assert np.array_equal(estimator.network(X[rows]), expect)  # the reused buffers do not carry state

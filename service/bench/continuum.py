@@ -123,6 +123,8 @@ class ContinuumBenchConfig:
     reuse: bool = True
     out_dir: Path = Path("runs/bench-continuum")
     log: Callable[[str], None] = field(default=lambda s: None, repr=False)
+    #: filled by `train_or_load`: (name, from the cache, training seconds when it was trained)
+    trained: list[tuple[str, bool, float]] = field(default_factory=list, repr=False)
 
     @property
     def plan(self) -> Plan:
@@ -166,6 +168,7 @@ def train_or_load(name: str, cfg: SeqNetConfig, tc: TrainConfig, train: SeqData,
         scaling = Scaling(MinMax(np.asarray(sc["x_low"]), np.asarray(sc["x_high"])),
                           MinMax(np.asarray(sc["y_low"]), np.asarray(sc["y_high"])), tuple(sc["delta_scale"]))
         bc.log(f"{name}: cached ({meta['info']['train']['epochs_run']} epochs)")
+        bc.trained.append((name, True, float(meta["info"].get("train_seconds_total", float("nan")))))
         return Trained(name, SeqNetConfig.from_dict(meta["config"]), scaling, onnx_path.read_bytes(), meta["info"])
     t0 = time.perf_counter()
 
@@ -185,6 +188,7 @@ def train_or_load(name: str, cfg: SeqNetConfig, tc: TrainConfig, train: SeqData,
     info = {"train": model.train.to_dict(), "history": model.train.history, "onnx_vs_torch": diff,
             "n_parameters": n_parameters(model.net), "flops": count_flops(model.config),
             "train_seconds_total": time.perf_counter() - t0, "onnx_bytes": len(onnx)}
+    bc.trained.append((name, False, float(info["train_seconds_total"])))
     cache.mkdir(parents=True, exist_ok=True)
     onnx_path.write_bytes(onnx)
     meta_path.write_text(json.dumps({"config": model.config.to_dict(), "scaling": model.scaling.to_dict(),
@@ -561,9 +565,8 @@ def run_continuum_bench(bc: ContinuumBenchConfig) -> dict[str, Any]:
         for kind in ("mlp", plan.sweep_kind):
             if kind == "mlp":
                 tr = train_or_load("ctl-mlp", net(kind), tc(kind), tr_d, va_d, dsc, bc)
-            else:  # the friction case is the sweep's network at the plan's window (shared cache entry)
-                tr = train_or_load(f"sweep-{kind}-w{plan.window}" if fr_label == "friction" else f"ctl-{kind}",
-                                   net(kind), tc(kind, plan.sweep_epochs), tr_d, va_d, dsc, bc)
+            else:  # trained like Table 1's (its epochs), on the control's shorter recordings
+                tr = train_or_load(f"ctl-{kind}", net(kind), tc(kind), tr_d, va_d, dsc, bc)
             p, _ = stream(tr.estimator(), sim_inputs(te_rec))
             row[LABELS[kind]] = {"test": force_metrics(p[rows_ctl], te_d.y[rows_ctl]),
                                  "reversal": reversal_split(p[rows_ctl] - te_d.y[rows_ctl], near_ctl),
@@ -609,6 +612,9 @@ def run_continuum_bench(bc: ContinuumBenchConfig) -> dict[str, Any]:
                                "measured tensions",
         "window_sweep": sweep, "misalignment": mis, "flops": flops, "real": real, "plots": plots,
         "seconds": time.time() - t_start,
+        "training": {"networks": len(bc.trained), "from_cache": sum(1 for _, c, _ in bc.trained if c),
+                     "train_seconds_total": float(sum(s_ for _, _, s_ in bc.trained)),
+                     "train_seconds_this_run": float(sum(s_ for _, c, s_ in bc.trained if not c))},
     }
 
 
@@ -838,7 +844,9 @@ def render_markdown(res: dict[str, Any]) -> str:
         L.append(f"| {label} | {_f(r['near_rmse'])} | {_f(r['else_rmse'])} | {r['ratio']:.2f} | "
                  f"{r['near_fraction']:.2f} | {r['near_share_sq_error']:.2f} |")
     L.append("")
-    L.append("Control (sweep-size training, same protocol): with and without tendon-sheath friction")
+    L.append(f"Control: with and without tendon-sheath friction, {plan['sweep_train_s']:g} s training each "
+             f"(otherwise Table 1's protocol and epochs: MLP {plan['epochs']['mlp']}, "
+             f"{plan['sweep_kind'].upper()} {plan['epochs'][plan['sweep_kind']]})")
     L.append("")
     L.append("| twin | estimator | RMSE vector | abs F RMSE | near reversals | elsewhere | ratio |")
     L.append("|---|---|---|---|---|---|---|")
@@ -935,7 +943,14 @@ def render_markdown(res: dict[str, Any]) -> str:
                      f"{m['rmse_fraction_of_range'][1]:.3f} | {m['r2'][0]:.2f} | {m['r2'][1]:.2f} | "
                      f"{med[0]:.2f}, {med[1]:.2f} |")
     L.append("")
-    L.append("Plots: " + ", ".join(f"`{p}`" for p in res["plots"]) + f". Run time {res['seconds'] / 60:.1f} min.")
+    tr = res.get("training")
+    timing = f"Run time {res['seconds'] / 60:.1f} min"
+    if tr:
+        timing += (f"; {tr['networks']} networks, {tr['from_cache']} of them from the cache of earlier runs of the "
+                   f"same configuration (`runs/bench-continuum/cache`); their training took "
+                   f"{tr['train_seconds_total'] / 60:.0f} min in all on this shared 2-core machine "
+                   f"({tr['train_seconds_this_run'] / 60:.0f} min of it in this run)")
+    L.append("Plots: " + ", ".join(f"`{p}`" for p in res["plots"]) + f". {timing}.")
     return "\n".join(L)
 
 

@@ -197,7 +197,8 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
                       "pose to pose and is in no recorded channel, so only its mean (held_j) is fitted. With a "
                       "fraction uniform in [0, 1] what remains has the RMS |held| / sqrt(3) per joint "
                       "(expected_rms); the shrink of a static recording with friction cannot exceed about 50 % "
-                      "at those joints"}],
+                      "at those joints. The approach direction itself is inferred from the order of the poses: for "
+                      "a pose the robot reached from one that is not recorded (the first of a group) it is a guess"}],
         "candidate_notes": {c.name: c.notes for c in cands if c.notes},
         "shrink": shrink,
         "wrench": wrench,

@@ -426,9 +426,13 @@ def _detectability(real: Recording, robot: Robot, lib: list[Effect], floor: list
 
     Not identifiable: in a static recording, the friction held at rest is L_j(pose) · approach · U with the
     settling fraction U random per pose and recorded nowhere; the best any model of the recorded channels can do
-    is its conditional mean. The part is the sum of the signatures of the SETTLING laws minus their least-squares
-    projection, per joint, onto [approach, approach · |tau_nominal|] (the level L = tau_c + mu |tau| of every such
-    law is in that span).
+    is its conditional mean. And the approach direction is only known where the pose the robot came from is
+    recorded: the static scenarios start every group of poses (calibration mass, base orientation) from a pose
+    they do not record, so there the approach inferred from the pose order is a guess (this touches the Dahl
+    torque a backlash holds at rest too). The part is the sum of the signatures of the SETTLING laws and backlash
+    minus their least-squares projection, per joint, onto [approach, approach · |tau_nominal|, play signature]
+    with the approach inferred from the recording (the level L = tau_c + mu |tau| of every such law is in that
+    span, and so is the deterministic encoder shift of the play).
     """
     from service.diagnosis.candidates import infer_approach
     from service.diagnosis.data import prepare
@@ -454,14 +458,20 @@ def _detectability(real: Recording, robot: Robot, lib: list[Effect], floor: list
                 explained[h.name] = fit
                 sigma2 = sigma2 + np.mean((s - fit) ** 2, axis=0)
     random_part = None
-    settling = [sigs[h.name] for h in lib if h.name in SETTLING]
+    settling = [sigs[h.name] for h in lib if h.name in SETTLING or h.name == "backlash"]
     if static and settling:
         S = np.sum(settling, axis=0)
         approach = infer_approach(np.asarray(real.q))
         tau = np.abs(prepare(real, robot).nominal_tau)
+        play = np.zeros_like(S)
+        for h in lib:
+            if h.name == "backlash":  # the play's own signature (a deterministic encoder shift) stays identifiable
+                only = dataclasses.replace(h, torque=(0.0,) * robot.dof)
+                others = [only if o is h else o for o in lib]
+                play = _gap(_generate(robot, str(real.scenario), others, seed, n), robot) - (full - sigs[h.name])
         random_part = np.zeros_like(S)
         for j in range(robot.dof):
-            X = np.column_stack([approach[:, j], approach[:, j] * tau[:, j]])
+            X = np.column_stack([approach[:, j], approach[:, j] * tau[:, j], play[:, j]])
             if not np.any(X):
                 random_part[:, j] = S[:, j]
                 continue

@@ -33,6 +33,18 @@ SPEED_EFFECTS = ("coulomb(j2=1.5,j4=0.6),viscous(all=0.4),sensor_gain(j4=1.04),t
                  "quantisation(datasheet=1)")
 
 
+SHRINK_NOTE = (
+    "Shrink of static cases with friction: a drive that stops keeps a random fraction of its friction level (the "
+    "twin draws it uniformly per pose), and for the first pose of each group of the seed-000 static scenarios the "
+    "approach direction is not in the recording (that pose was reached from one that is not recorded). Neither is "
+    "in any recorded channel, so no model of the recorded data can predict that part of the gap: with the fraction "
+    "alone the shrink at those joints is at most about 50 %. Those cases are scored on the identifiable part (the "
+    "systematic gap minus the friction signature's part orthogonal to the approach columns, computed from the "
+    "truth) and the raw shrink is given beside it, in the table's shrink column too; the diagnosis itself reports "
+    "the settling fraction as not identifiable, with the remainder it expects. Parameters: only those the "
+    "diagnosis marks identified (95 % interval within about ±10 %) are scored; the counts of the others are listed.")
+
+
 def selftest(cases: int, seed: int, results) -> None:
     from service.diagnosis.selftest import run_selftest, table_markdown
 
@@ -45,7 +57,8 @@ def selftest(cases: int, seed: int, results) -> None:
     result = run_selftest(cases, seed, progress=progress)
     elapsed = time.perf_counter() - t0
     body = (f"`wrench diagnose selftest --cases {cases} --seed {seed}` ({result['out_of_library_n']} out-of-library "
-            f"gear-mesh ripple cases added), {elapsed / 60:.1f} min in all.\n\n" + table_markdown(result))
+            f"gear-mesh ripple cases added), {elapsed / 60:.1f} min in all.\n\n" + table_markdown(result)
+            + "\n\n" + SHRINK_NOTE)
     results.write_section("diagnosis-selftest", "Sim-to-real diagnosis: blind selftest",
                           f"wrench diagnose selftest --cases {cases} --seed {seed}", body)
     print(table_markdown(result).split("\n\n")[0])

@@ -488,3 +488,19 @@ def test_tool_gravity_stream_with_ft_equals_the_batch(sensor_client):
     np.testing.assert_allclose(np.array(r.json()["wrench"]), offline.wrench, rtol=0, atol=1e-12)
     r = client.post("/v1/robots/lwr4/wrench", json={"q": q[0].tolist(), "tau": [0.0] * 7})
     assert r.status_code == 422 and r.json()["detail"].startswith("ft: required by this model: q, ft"), r.json()
+
+
+def test_grpc_sessions_refuse_sensor_channels_clearly(sensor_client):
+    """wrench.proto's Sample has no tendon or ft fields: a gRPC session of such a model is refused at the hello."""
+    from service.api.errors import InvalidField
+    from service.api.session import StreamSession
+
+    client, _ = sensor_client
+    state = client.app.state.wrench
+    for robot in ("continuum", "lwr4"):
+        with pytest.raises(InvalidField) as exc:
+            StreamSession(state, robot, {"type": "hello"}, "grpc")
+        assert "gRPC stream cannot carry" in str(exc.value) and f"/v1/robots/{robot}/stream" in str(exc.value)
+    session = StreamSession(state, "continuum", {"type": "hello"}, "websocket")  # the WebSocket takes them
+    assert session.channels == ("tendon_pos", "tendon_tension")
+    session.close()

@@ -66,19 +66,25 @@ class PointMassTerms:
     `point_mass_torque`).
     """
 
-    __slots__ = ("w", "W", "prismatic", "any_prismatic")
+    __slots__ = ("w", "W", "M", "prismatic", "any_prismatic")
 
     def __init__(self, weights_kg: np.ndarray, prismatic: np.ndarray):
         self.w = np.array(weights_kg, dtype=float)
+        n = self.w.shape[0]
         self.W = np.cumsum(self.w[::-1])[::-1]  # [n]
+        # lever_j = C_j - W_j o_j = sum_m M[j, m] x_m over the points x = (o_1..o_n, flange): M[j, j] = -W_j,
+        # M[j, i + 1] = w_i for i >= j.
+        self.M = np.zeros((n, n + 1))
+        for j in range(n):
+            self.M[j, j] = -self.W[j]
+            self.M[j, j + 1:] = self.w[j:]
         self.prismatic = np.asarray(prismatic, dtype=bool)
         self.any_prismatic = bool(np.any(self.prismatic))
 
     def torque(self, frames: np.ndarray, gravity_base: np.ndarray) -> np.ndarray:
         origins = frames[:, :, :3, 3]  # [N, n+1, 3]: o_1..o_n, then the flange
         axes = frames[:, :-1, :3, 2]  # [N, n, 3]
-        C = np.cumsum((self.w[None, :, None] * origins[:, 1:])[:, ::-1], axis=1)[:, ::-1]  # [N, n, 3]
-        lever = C - self.W[None, :, None] * origins[:, :-1]
+        lever = np.einsum("jm,nmk->njk", self.M, origins)  # [N, n, 3]
         revolute = -np.einsum("nk,njk->nj", gravity_base, cross3(axes, lever))
         if not self.any_prismatic:
             return revolute
@@ -91,7 +97,8 @@ def point_mass_torque(frames: np.ndarray, gravity_base: np.ndarray, weights_kg: 
     """Seed 000 eq. 21 (`PointMassGravity`) from joint frames already computed, vectorised over samples and joints.
 
     tau_j = -g·(z_j × sum_{i>=j} w_i (p_{i+1} - o_j)) = -g·(z_j × (C_j - W_j o_j)) with W_j = sum_{i>=j} w_i and
-    C_j = sum_{i>=j} w_i p_{i+1}; a prismatic joint: -W_j g·z_j. frames [N, n+1, 4, 4] from the base frame
+    C_j = sum_{i>=j} w_i p_{i+1} (the lever C_j - W_j o_j as one weighted sum of the points); a prismatic joint:
+    -W_j g·z_j. frames [N, n+1, 4, 4] from the base frame
     (joints 1..n, then the flange; m), gravity_base [N, 3] m/s² in base axes, weights kg; tau in N·m (N).
     Every operation is per sample, so a sample gets the same numbers alone or in a batch.
     """

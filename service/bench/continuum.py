@@ -97,12 +97,14 @@ class Plan:
     real_epochs: dict[str, int] = field(default_factory=dict)
     real_folds: int | None = None  # None: every trial
     real_stride: int = 1
+    more_test_seeds: tuple[int, ...] = ()  # further separate recordings (test_s each) scored with Table 1's networks
 
 
 FULL = Plan(train_s=600.0, val_s=60.0, test_s=120.0, kinds=("mlp", "mlp-window", "srn", "lstm", "gru", "tcn"),
             epochs={"mlp": 100, "mlp-window": 60, "srn": 20, "lstm": 20, "gru": 20, "tcn": 30}, stride=2,
             decoupled=("lstm",), raw_kinds=("lstm",), sweep_epochs=8,
-            real_epochs={"mlp": 30, "mlp-window": 20, "srn": 4, "lstm": 4, "gru": 4, "tcn": 10}, real_stride=2)
+            real_epochs={"mlp": 30, "mlp-window": 20, "srn": 4, "lstm": 4, "gru": 4, "tcn": 10}, real_stride=2,
+            more_test_seeds=(4101, 4102, 4103))
 QUICK = Plan(train_s=120.0, val_s=30.0, test_s=60.0, kinds=("mlp", "lstm", "gru", "tcn"),
              epochs={"mlp": 15, "mlp-window": 15, "srn": 2, "lstm": 2, "gru": 2, "tcn": 4}, stride=4,
              decoupled=("gru",), sweep_windows=(1, 10, 50), sweep_train_s=60.0, sweep_epochs=1,
@@ -542,6 +544,18 @@ def run_continuum_bench(bc: ContinuumBenchConfig) -> dict[str, Any]:
             "warming_up_flagged": int(np.sum(flags & 4 > 0)),
         }
 
+    # --- the same networks on further separate recordings -------------------------------------------------------------
+    more: dict[str, dict[str, Any]] = {label: {} for label in models}
+    for seed in plan.more_test_seeds:
+        bc.log(f"further separate recording, seed {seed + s}")
+        m_rec = simulate(plan.test_s, seed + s, bc.effects)
+        m_y = np.asarray(m_rec.wrench)[:, :2]
+        m_rows = np.arange(plan.window - 1, m_rec.n_samples)
+        for label, tr in models.items():
+            p_m, _ = stream(tr.estimator(), sim_inputs(m_rec))
+            more[label][str(seed + s)] = {"test": force_metrics(p_m[m_rows], m_y[m_rows]),
+                                          "phases": path_phases(p_m[m_rows] - m_y[m_rows], m_rec, m_rows)}
+
     # --- reversals of the loading path ----------------------------------------------------------------------------
     near = reversal_mask(test.x[:, 2:6])
     reversal = {label: reversal_split(p[scored] - test.y[scored], near[scored]) for label, p in preds_test.items()}
@@ -606,7 +620,7 @@ def run_continuum_bench(bc: ContinuumBenchConfig) -> dict[str, Any]:
                    "holdout_rows": [a, b], "seeds": {"train": TRAIN_SEED + s, "val": VAL_SEED + s,
                                                      "test": TEST_SEED + s},
                    "train_samples": len(train), "test_samples": len(test)},
-        "table1": table, "reversal": reversal, "path_phases": phases, "reversal_control": control,
+        "table1": table, "more_tests": more, "reversal": reversal, "path_phases": phases, "reversal_control": control,
         "stand_in": stand_in,
         "reversal_definition": "within 25 samples (0.5 s) after a turning point (> 0.3 N back) of any of the 4 "
                                "measured tensions",
@@ -834,6 +848,26 @@ def render_markdown(res: dict[str, Any]) -> str:
              "ONNX vs torch (max |diff|, batch 1 / batch 3): " + "; ".join(
                  f"{lbl} {r['onnx_vs_torch']['batch1']:.1e} / {r['onnx_vs_torch']['batch3']:.1e}"
                  for lbl, r in res["table1"].items()) + ".")
+    more = res.get("more_tests") or {}
+    if more and any(more.values()):
+        seeds = list(next(iter(more.values())))
+        L.append("")
+        L.append(f"**Further separate recordings** (seeds {', '.join(seeds)}, {plan['test_s']:g} s each, the same "
+                 "networks) — force-vector RMSE (N) per recording (in contact / in free motion); last column: the mean "
+                 "over these and the first separate recording, and its change vs the MLP")
+        L.append("")
+        L.append("| estimator | " + " | ".join(f"seed {x}" for x in seeds) + " | mean of all separate recordings |")
+        L.append("|---|" + "---|" * (len(seeds) + 1))
+        mean_mlp = None
+        for label, by_seed in more.items():
+            vals = [res["table1"][label]["test"]["rmse_vector"]] + [by_seed[x]["test"]["rmse_vector"] for x in seeds]
+            mean = float(np.mean(vals))
+            if label == "MLP":
+                mean_mlp = mean
+            cells = [f"{_f(by_seed[x]['test']['rmse_vector'])} ({_f(by_seed[x]['phases']['phases']['contact'])} / "
+                     f"{_f(by_seed[x]['phases']['phases']['free'])})" for x in seeds]
+            rel = f" ({100 * (mean / mean_mlp - 1):+.0f} %)" if mean_mlp else ""
+            L.append(f"| {label} | " + " | ".join(cells) + f" | {_f(mean)}{rel} |")
     L.append("")
     L.append("**Loading-path reversals** — RMSE of the force-vector error (N) within 0.5 s after a turning point "
              "(> 0.3 N back) of any measured tension vs elsewhere, separate recording")

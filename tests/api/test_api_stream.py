@@ -504,3 +504,14 @@ def test_grpc_sessions_refuse_sensor_channels_clearly(sensor_client):
     session = StreamSession(state, "continuum", {"type": "hello"}, "websocket")  # the WebSocket takes them
     assert session.channels == ("tendon_pos", "tendon_tension")
     session.close()
+
+
+def test_continuum_bundle_is_ready_and_listed(sensor_client):
+    """The readiness dry run feeds the tendon channels (and lwr4's F/T reading): both bundles are ready."""
+    client, _ = sensor_client
+    r = client.get("/readyz")
+    assert r.status_code == 200, r.json()
+    assert r.json()["robots"]["continuum"] == {"ok": True, "version": "sequence-1", "kind": "sequence"}
+    entry = next(e for e in client.get("/v1/robots").json()["robots"] if e["id"] == "continuum")
+    assert entry["kind"] == "sequence" and entry["sensing"] == "tendon" and entry["dof"] == 2, entry
+    assert entry.get("problem") is None, entry

@@ -187,10 +187,11 @@ def train_or_load(name: str, cfg: SeqNetConfig, tc: TrainConfig, train: SeqData,
     if max(diff.values()) > MAX_ABS_DIFF:
         raise RuntimeError(f"{name}: ONNX differs from torch by {max(diff.values()):.2e} (> {MAX_ABS_DIFF})")
     assert model.train is not None
+    seconds = time.perf_counter() - t0
     info = {"train": model.train.to_dict(), "history": model.train.history, "onnx_vs_torch": diff,
             "n_parameters": n_parameters(model.net), "flops": count_flops(model.config),
-            "train_seconds_total": time.perf_counter() - t0, "onnx_bytes": len(onnx)}
-    bc.trained.append((name, False, float(info["train_seconds_total"])))
+            "train_seconds_total": seconds, "onnx_bytes": len(onnx)}
+    bc.trained.append((name, False, seconds))
     cache.mkdir(parents=True, exist_ok=True)
     onnx_path.write_bytes(onnx)
     meta_path.write_text(json.dumps({"config": model.config.to_dict(), "scaling": model.scaling.to_dict(),

@@ -149,7 +149,8 @@ class SequenceEstimator(Estimator):
     stateful = True
 
     def __init__(self, robot: Any, session: ort.InferenceSession | str | Path | bytes, *, window: int,
-                 low: Sequence[float], high: Sequence[float], out_mean: Sequence[float], out_std: Sequence[float],
+                 low: Sequence[float] | np.ndarray, high: Sequence[float] | np.ndarray,
+                 out_mean: Sequence[float] | np.ndarray, out_std: Sequence[float] | np.ndarray,
                  inputs: Sequence[tuple[str, int]] = SEED004_INPUTS, outputs: Sequence[str] = ("f_x", "f_y"),
                  range_margin: float = RANGE_MARGIN, frame: str = "tip", name: str = "sequence",
                  input_name: str | None = None, output_name: str | None = None):

@@ -157,11 +157,13 @@ def _save_cached(model_dir: Path, key: dict[str, Any], robot: Robot, ident: Any,
     write_residual_bundle(model_dir / "identified", robot, ident, version="identified", name="bench identified",
                           provenance=prov, dt=dt, benchmarks=bench, overwrite=True)
     for kind, net in nets.items():
+        history = {k: v for k, v in net.history.items() if k != "curve"}
         write_residual_bundle(model_dir / kind, robot, net, version=kind, name=f"bench {kind}", provenance=prov,
-                              benchmarks=bench, overwrite=True)
+                              benchmarks=bench | {"training": history}, overwrite=True)
 
 
-def _load_cached(model_dir: Path, key: dict[str, Any]) -> tuple[Any, dict[str, Any]] | None:
+def _load_cached(model_dir: Path, key: dict[str, Any]) -> tuple[Any, dict[str, Any], dict[str, Any]] | None:
+    """(identified model, predictors, training histories where the cache kept them) or None."""
     from service.bundles.load import load_bundle
     from service.bundles.manifest import MANIFEST
 
@@ -172,7 +174,9 @@ def _load_cached(model_dir: Path, key: dict[str, Any]) -> tuple[Any, dict[str, A
     if any(b.manifest.benchmarks.get("bench_key") != key for b in loaded.values()):
         return None
     ident = loaded["identified"].estimator.predictor.model  # type: ignore[attr-defined]
-    return ident, {n: loaded[n].estimator.predictor for n in ("gru", "cnn-gru")}  # type: ignore[attr-defined]
+    training = {n: loaded[n].manifest.benchmarks["training"] for n in ("gru", "cnn-gru")
+                if "training" in loaded[n].manifest.benchmarks}
+    return ident, {n: loaded[n].estimator.predictor for n in ("gru", "cnn-gru")}, training  # type: ignore[attr-defined]
 
 
 def run_heavy_bench(cfg: HeavyBenchConfig) -> dict[str, Any]:
@@ -204,8 +208,8 @@ def run_heavy_bench(cfg: HeavyBenchConfig) -> dict[str, Any]:
     onnx_diff: dict[str, float] = {}
     if cached is not None:
         log(f"reusing the models trained by an earlier run with the same settings ({model_dir})")
-        ident, predictors = cached
-        training = {"reused": str(model_dir)}
+        ident, predictors, kept = cached
+        training = {"reused": str(model_dir)} | kept
     else:
         log("identifying the rigid-body + friction model")
         ident = fit_identified(robot, train)
@@ -325,7 +329,8 @@ def free_motion_diagnosis(robot: Robot, effects: str, predictors: dict[str, Any]
       the motion of the contact repetitions.
     Free-motion table (the test recording's free repetitions, never trained on): per-joint RMSE (A) of each
     predictor's motor current against the measured current and against the smooth current, and the floor
-    RMS(measured - smooth). Ideal models on the contact rows: tau_ext = K_T·gear·(I_ideal - I_measured) through
+    RMS(measured - smooth), and each predictor's friction-direction bias mean((predicted - smooth)·sign(qd)) (N·m)
+    per payload. Ideal models on the contact rows: tau_ext = K_T·gear·(I_ideal - I_measured) through
     the same damped J^-T: "ideal" (no Kalman: what the contact load changes beyond J^T F: the load-dependent
     friction of the extra mass, elastic deflection) and "smooth + Kalman" (the Kalman filter fitted on the
     validation recording's smooth variant as for methods 2 and 5): the error a perfect smooth free-motion model
@@ -356,11 +361,18 @@ def free_motion_diagnosis(robot: Robot, effects: str, predictors: dict[str, Any]
         return np.sqrt(np.mean((a - b) ** 2, axis=0)).tolist()
 
     table: dict[str, Any] = {}
+    bias: dict[str, Any] = {}
+    free_payload = np.asarray(test.extra["x_payload_kg"])[free]
+    sign_qd = np.sign(np.asarray(test.qd)[free])
     for name, pred in predictors.items():
         p = _predict_free_motion(pred, test, robot, free)
         if getattr(pred, "kind", "") == "identified":
             p = p / fac  # the identified model answers joint torque
         table[name] = {"vs_measured": rmse(p, cur[free]), "vs_smooth": rmse(p, smooth_cur[free])}
+        # Friction-direction bias: mean of (predicted - smooth) · sign(qd), N·m, per payload: > 0 where a model
+        # predicts more friction than the twin has at that load.
+        e = fac * (p - smooth_cur[free]) * sign_qd
+        bias[name] = {str(int(m)): np.mean(e[free_payload == m], axis=0).tolist() for m in np.unique(free_payload)}
     floor = np.asarray(rmse(cur[free], smooth_cur[free]))
     floor_norm = {name: float(np.sum((floor / np.asarray(pred.out_std)) ** 2))
                   for name, pred in predictors.items() if hasattr(pred, "out_std")}
@@ -392,6 +404,7 @@ def free_motion_diagnosis(robot: Robot, effects: str, predictors: dict[str, Any]
         "free_motion_rmse_A": table,
         "floor_rmse_A": floor.tolist(),
         "floor_val_mse_normalised": floor_norm,
+        "friction_direction_bias_Nm": bias,
         "ideal": {"tau_mae": np.mean(np.abs(tau_ideal - tt), axis=0).tolist(), "wrench_avg": wrench_mae(tau_ideal)},
         "smooth_kalman": {"tau_mae": np.mean(np.abs(tau_smooth_k - tt), axis=0).tolist(),
                           "wrench_avg": wrench_mae(tau_smooth_k), "kalman": fit.to_dict()},
@@ -530,11 +543,26 @@ def _diagnosis_markdown(res: dict[str, Any]) -> list[str]:
     for kind in ("gru", "cnn-gru"):
         h = tr.get(kind) if isinstance(tr, dict) else None
         if isinstance(h, dict) and "best_val_mse_normalised" in h and kind in fl:
-            parts.append(f"{kind}: best validation MSE (normalised, summed over the joints) "
-                         f"{h['best_val_mse_normalised']:.4f} at epoch {h['best_epoch'] + 1} of {h['epochs_run']}, "
-                         f"of which the floor alone accounts for {fl[kind]:.4f}")
+            v = h["best_val_mse_normalised"]
+            verdict = ("at the floor (within 5 %): not underfitting, what is left is current no model of q, qd can "
+                       "predict" if v <= 1.05 * fl[kind] else f"{100 * (v / fl[kind] - 1):.0f} % above the floor")
+            parts.append(f"{kind}: best validation MSE (normalised, summed over the joints) {v:.4f} at epoch "
+                         f"{h['best_epoch'] + 1} of {h['epochs_run']}, the floor in the same units {fl[kind]:.4f} "
+                         f"(measured on the test's free repetitions): {verdict}")
     if parts:
         lines.append("Training: " + "; ".join(parts) + ".")
+        lines.append("")
+    fb = d.get("friction_direction_bias_Nm")
+    if fb:
+        lines.append("Friction-direction bias of the free-motion prediction, mean((predicted - smooth)·sign(qd)) in "
+                     "N·m per joint on the test's free repetitions (> 0: more friction predicted than the twin has "
+                     "at that load)")
+        lines.append("")
+        lines.append("| model | load | " + " | ".join(f"J{k + 1}" for k in range(n)) + " |")
+        lines.append("|---|---|" + "---|" * n)
+        for name, per in fb.items():
+            for m, row in per.items():
+                lines.append(f"| {labels.get(name, name)} | {m} kg | " + " | ".join(f"{v:.1f}" for v in row) + " |")
         lines.append("")
     ideal, sk = d["ideal"]["wrench_avg"], d["smooth_kalman"]["wrench_avg"]
     keys = ("100", "300", "500")
@@ -547,9 +575,11 @@ def _diagnosis_markdown(res: dict[str, Any]) -> list[str]:
                  "MAE of tau_ext " + ", ".join(f"{v:.1f}" for v in d["ideal"]["tau_mae"]) + " N·m); the smooth "
                  "current + a Kalman filter fitted on the validation recording as for methods 2 and 5: "
                  + " / ".join(f"{sk[k]:.1f}" for k in keys) + ". The latter is what a perfect free-motion model "
-                 "would reach with this filter and mapping; against method 2 it gives method 5 / method 2 >= "
-                 + " / ".join(f"{sk[k] / m2[k]:.2f}" for k in keys) + " (measured: "
-                 + " / ".join(f"{m5[k] / m2[k]:.2f}" for k in keys) + ").")
+                 "would reach with this filter and mapping: method 5 / method 2 = "
+                 + " / ".join(f"{sk[k] / m2[k]:.2f}" for k in keys) + " against the measured method 2 (measured "
+                 "method 5: " + " / ".join(f"{m5[k] / m2[k]:.2f}" for k in keys) + "). It is not a strict bound: a "
+                 "model's own bias in the friction direction can cancel part of the contact's extra friction, as "
+                 "the identified model's load-independent Coulomb term does at the lightest load (table above).")
     lines.append("")
     return lines
 

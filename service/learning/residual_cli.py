@@ -74,7 +74,7 @@ def register(app: typer.Typer) -> None:
         val_seed: Annotated[int, typer.Option(help="validation scenario seed (never the training one)")] = 1,
         kalman: Annotated[bool, typer.Option(help="fit and ship the Kalman filter (needs a validation set)")] = True,
         target: Annotated[str | None, typer.Option(help="cur or tau (default: cur on motor-current robots)")] = None,
-        epochs: Annotated[int, typer.Option(help="training epochs (seed 001: 100)")] = 40,
+        epochs: Annotated[int, typer.Option(help="training epochs (seed 001 Table 6: 100)")] = 100,
         window: Annotated[int, typer.Option(help="sliding window of the sequence models (samples)")] = 16,
         l2: Annotated[float, typer.Option(help="L2 coefficient of the MLPs")] = 1e-5,
         threads: Annotated[int, typer.Option(help="torch threads (<= 2)")] = 1,

@@ -314,10 +314,11 @@ def in_process(robot_id: str, registry: Path, version: str | None, n_batch: int)
     qb, taub = samples(robot, n_batch, seed=11)
     batch = JointInputs.build(robot, qb, tau=taub)
     est.estimate(batch.slice(slice(0, 1000)))
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.thread_time()
     est.estimate(batch)
-    dt = time.perf_counter() - t
+    dt, dc = time.perf_counter() - t, time.thread_time() - c
     return {"step": stats_us(step), "path": stats_us(path), "batch_per_s": n_batch / dt, "batch_s": dt,
+            "batch_per_cpu_s": n_batch / dc,
             "kind": bundle.manifest.kind, "version": bundle.version}
 
 
@@ -566,7 +567,8 @@ def report(args: argparse.Namespace, inproc: dict[str, Any], r: dict[str, Any], 
         lines.append(f"| {names[mode]}, {sessions} × 1 kHz | {f(res['median'])} | {f(res['p99'])} | "
                      f"{f(res['p999'])} | {lost_text} | {res['misses']} | {f(res['cpu_per_sample_us'])} | {target} | "
                      f"{'' if ok is None else met(ok)} |")
-    lines.append(f"| batch `estimate`, {args.batch:,} samples, one core | {inproc['batch_per_s']:,.0f} samples/s "
+    lines.append(f"| batch `estimate`, {args.batch:,} samples, one core (wall clock; per CPU-second of the thread: "
+                 f"{inproc['batch_per_cpu_s']:,.0f}) | {inproc['batch_per_s']:,.0f} samples/s "
                  f"| | | | | | > 100,000/s | {met(inproc['batch_per_s'] > 100_000)} |")
     c = inproc.get("components")
     if c:

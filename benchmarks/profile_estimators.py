@@ -105,9 +105,11 @@ def measure_bundle(path: Path, n: int) -> tuple[dict, object, list]:
     med, p99 = step_wall_us(step, inputs)
     batch = batch_inputs(robot, 20_000)
     est.estimate(batch.slice(slice(0, 500)))
-    t = time.perf_counter()
-    est.estimate(batch)
-    per_s = batch.n_samples / (time.perf_counter() - t)
+    per_s = 0.0
+    for _ in range(3):  # best of 3, on this thread's CPU time (preemptions by other jobs do not count)
+        t = time.thread_time()
+        est.estimate(batch)
+        per_s = max(per_s, batch.n_samples / (time.thread_time() - t))
     info = {"kind": bundle.manifest.kind, "estimator": type(est).__name__, "cpu_us": cpu, "median_us": med,
             "p99_us": p99, "batch_per_s": per_s}
     return info, step, inputs
@@ -118,7 +120,7 @@ def profile_bundle(path: Path, n: int, top: int, profile: bool) -> str:
     lines = [f"## {path.parent.name}/{path.name} ({info['kind']}, {info['estimator']})",
              f"single-sample step: {info['cpu_us']:.1f} µs CPU (least over 5 passes of {n}); wall median "
              f"{info['median_us']:.1f} µs, p99 {info['p99_us']:.1f} µs; batch estimate of 20,000: "
-             f"{info['batch_per_s']:,.0f} samples/s"]
+             f"{info['batch_per_s']:,.0f} samples per CPU-second (best of 3)"]
     if profile:
         prof = cProfile.Profile()
         prof.enable()
@@ -161,13 +163,14 @@ def compare(args: argparse.Namespace) -> str:
     loads.append(os.getloadavg()[0])
     lines = [f"Single-sample step of each shipped bundle's estimator as a stream session calls it (1-sample "
              f"JointInputs, already validated), least thread-CPU µs per step over 5 passes of {args.n} poses, and "
-             f"wall-clock median / p99 of single steps; batch: `estimate` on 20,000 samples, one core. Baseline: "
+             f"wall-clock median / p99 of single steps; batch: `estimate` on 20,000 samples, one core, samples per "
+             f"second of thread-CPU time, best of 3. Baseline: "
              f"{args.baseline_label}; after: this tree. {args.rounds} rounds, baseline and after alternating (each "
              f"cell: the per-round values, best first). Load average (1 min) during the runs: "
              f"{min(loads):.1f} to {max(loads):.1f} on {os.cpu_count()} cores (other jobs shared the machine).",
              "",
              "| bundle | step CPU µs before | after | wall median µs before | after | wall p99 µs before | after "
-             "| batch samples/s before | after |",
+             "| batch samples/CPU-s before | after |",
              "|---|---|---|---|---|---|---|---|---|"]
 
     def cells(label: str, name: str, key: str, best_low: bool = True, fmt: str = "{:.1f}") -> str:

@@ -193,7 +193,7 @@ def test_memoryless_error_stays_after_the_load_returns_to_zero_only_with_frictio
 
 def test_bundle_session_through_the_loader_equals_the_offline_batch(trained, recording, tmp_path):
     """Issue 10 item 5: a streaming session of the loaded bundle answers what the offline batch run answers."""
-    from service.bundles.load import BundleVerificationError, load_bundle
+    from service.bundles.load import load_bundle
     from service.bundles.write import provenance
     from service.learning.train_sequence import channel_ranges, write_sequence_bundle
 
@@ -203,12 +203,9 @@ def test_bundle_session_through_the_loader_equals_the_offline_batch(trained, rec
                                  name="test GRU", version="sequence-test",
                                  provenance=provenance("pytest", ["continuum 12 s seed 5"], 0, commit="test"),
                                  valid_ranges=channel_ranges([recording]))
-    try:
-        bundle = load_bundle(path, robot=robot)
-    except BundleVerificationError as exc:
-        if exc.check == "dry run":
-            pytest.skip("load_bundle's dry run feeds no tendon channels yet (see the issue 10 report)")
-        raise
+    bundle = load_bundle(path, robot=robot)  # the dry run feeds tendon channels (the middle of valid_ranges)
+    assert bundle.robot.id == "continuum" and bundle.kind == "sequence"
+    assert load_bundle(path).robot.fingerprint() == robot.fingerprint()  # no robot given: resolved by id
     inputs = _inputs(recording)
     offline = bundle.estimate(inputs)
     sess = bundle.session()

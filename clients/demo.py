@@ -122,7 +122,8 @@ def run_demo(robot: str, url: str, duration_s: float, *, plot: Path | None = Non
     else:
         with console.status(f"digital twin: generating {robot}'s scenario"):
             rec = twin_recording(robot, scenario=scenario, seed=seed, effects=effects)
-        source = f"digital twin ({rec.scenario or scenario}, seed {seed}, effects {effects or 'none'})"
+        name = rec.scenario.get("name") if isinstance(rec.scenario, dict) else rec.scenario  # continuum: its spec
+        source = f"digital twin ({name or scenario}, seed {seed}, effects {effects or 'none'})"
     start_s = contact_start(rec) if start == "contact" else float(rec.t[0]) + float(start)
     adapter = cls(url, framing=framing, transport=transport, payload=payload_of(rec))  # type: ignore[arg-type]
     ctl = SimulatedController(adapter, rec, start_s=start_s)

@@ -31,6 +31,8 @@ from service.diagnosis.fit import CVResult, Grams, bootstrap, ridge, solve
 from service.sim.engine import simulate
 
 MIN_GAIN = 0.01
+#: The sliding-friction level coefficient of each friction law, per joint (label + joint number).
+LEVEL_LABEL = {"coulomb": "j", "stribeck": "fc_j", "load_friction": "tau_c_j"}
 #: A per-joint fit needing a coefficient this many times its plausible scale (the effect library's documented range)
 #: is not accepted as that effect: it is something else the candidate happens to bend to.
 IMPLAUSIBLE = 10.0
@@ -518,6 +520,8 @@ class Selector:
         dropped: list[dict[str, Any]] = []
         pred = self._backward(terms, pred, dropped)
         pred = self._simplify(terms, pred, dropped)
+        pred = self._fold_dahl(terms, pred, dropped)
+        pred = self._simplify(terms, pred, dropped)  # a richer law turned coulomb may now sit beside another one
         pred = self._prune(terms, pred, dropped)
         pred = self._physical(terms, pred, dropped)
         pred = self._polish(terms, pred)
@@ -728,6 +732,57 @@ class Selector:
                     changed = True
         terms[:] = [t for t in terms if t.mask.any()]
         return self.refine(terms, w) if changed and terms else (pred if not changed else prep.nominal.copy())
+
+    def _fold_dahl(self, terms: list[Term], pred: np.ndarray, dropped: list[dict[str, Any]]) -> np.ndarray:
+        """A Dahl torque whose presliding distance is not resolved is Coulomb friction: one name per joint.
+
+        Dahl hysteresis dF/dq = (Fc / x0)(1 - F / Fc sign(dq)) tends to Fc sign(dq) as x0 -> 0. Where the fit puts
+        x0 at the smallest grid value (the data cannot bound it from below) and the play is not in the model at
+        that joint, backlash and another friction law at the same joint are one sliding level the data cannot
+        split: the Dahl level is added to the other law's level (coulomb's j, stribeck's fc, load_friction's tau_c)
+        and backlash leaves that joint; against a plain coulomb selected later, backlash keeps the joint and takes
+        coulomb's level instead.
+        """
+        bl = next((t for t in terms if t.cand.name == "backlash"), None)
+        if bl is None or self.prep.static or bl.cand.grid is None or bl.choice is None:
+            return pred
+        labels = bl.cand.labels
+        r = self.prep.measured - pred
+        w = weights_for(r[self.prep.rows], self.fit_rows, self.floor)
+        boot, post = self._bootstrap(terms, r, w)
+        std = np.maximum(boot["backlash"].std(axis=0), post["backlash"].std(axis=0))
+        play = bl.mask & (np.abs(bl.theta) > 3.0 * std) & (np.abs(bl.theta) > 0.02 * bl.cand.scales)
+        changed = False
+        for j in sorted(bl.joints()):
+            it, iw = labels.index(f"torque_j{j + 1}"), labels.index(f"half_width_j{j + 1}")
+            if not bl.mask[it] or play[iw] or int(np.asarray(bl.choice)[j]) != 0:
+                continue
+            other = None
+            for t in terms:
+                key = LEVEL_LABEL.get(t.cand.name)
+                if t is not bl and key is not None and f"{key}{j + 1}" in t.cand.labels \
+                        and t.mask[t.cand.labels.index(f"{key}{j + 1}")]:
+                    other = t
+                    break
+            if other is None:
+                continue
+            io = other.cand.labels.index(f"{LEVEL_LABEL[other.cand.name]}{j + 1}")
+            if other.cand.name == "coulomb" and terms.index(bl) < terms.index(other):
+                bl.theta[it] += other.theta[io]
+                other.theta[io], other.mask[io] = 0.0, False
+                kept, gone = "backlash", "coulomb"
+            else:
+                other.theta[io] += bl.theta[it]
+                bl.theta[[it, iw]], bl.mask[[it, iw]] = 0.0, False
+                kept, gone = other.cand.name, "backlash"
+            dropped.append({"effect": gone, "joints": [f"j{j + 1}"],
+                            "why": f"merged into {kept}: the Dahl presliding distance is not resolved (at the grid's "
+                                   "smallest value), so hysteresis and sliding friction are one level here"})
+            changed = True
+        terms[:] = [t for t in terms if t.mask.any()]
+        if not changed:
+            return pred
+        return self.refine(terms, w) if terms else self.prep.nominal.copy()
 
     def _physical(self, terms: list[Term], pred: np.ndarray, dropped: list[dict[str, Any]]) -> np.ndarray:
         """Drop the joints where a named effect ends up with a non-physical parameter, then re-check the rest.

@@ -284,7 +284,7 @@ class StaticDNNEstimator(Estimator):
     def _out_of_range(self, X: np.ndarray) -> np.ndarray:
         """[N] bool: a range-checked channel (q, tau_delta, fap: columns of X) outside the training range."""
         v = X[:, self._range_cols]
-        return ((v < self._range_lo) | (v > self._range_hi)).any(axis=1)
+        return np.asarray(((v < self._range_lo) | (v > self._range_hi)).any(axis=1))
 
     def out_of_range(self, inputs: JointInputs, tau_delta: np.ndarray) -> np.ndarray:
         flags = np.zeros(inputs.n_samples, dtype=bool)

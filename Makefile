@@ -32,6 +32,8 @@ bench: $(STAMP)  ## run the quick benchmarks and write benchmarks/RESULTS.md sec
 	$(PY) benchmarks/bench_physics.py
 	$(PY) benchmarks/bench_sim.py
 	$(PY) benchmarks/bench_service.py
+	$(PY) benchmarks/bench_restart.py
+	$(PY) benchmarks/bench_loadtest.py
 
 image:  ## build the container with podman and start it once (root, a few minutes; not part of make test)
 	bash scripts/container_smoke.sh

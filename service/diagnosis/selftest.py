@@ -618,7 +618,7 @@ def table_markdown(result: dict[str, Any]) -> str:
     s = result["summary"]
 
     def pct(v: float | None) -> str:
-        return "–" if v is None else f"{100 * v:.0f} %"
+        return "–" if v is None else f"{100 * v:.1f} %"
 
     lines = ["| measure | value | target | met |", "|---|---|---|---|"]
 

@@ -18,7 +18,14 @@ from typing import Any
 import grpc
 import numpy as np
 
-from service.api.codec import FLAG_STALE_MODEL, condition_numbers, flag_names, parse_request
+from service.api.codec import (
+    FLAG_STALE_MODEL,
+    SENSOR_FIELDS,
+    channel_spec,
+    condition_numbers,
+    flag_names,
+    parse_request,
+)
 from service.api.errors import ProtocolError, TooManySessions, reason
 from service.api.outqueue import OutQueue, SlowConsumer
 from service.api.proto import wrench_pb2 as pb
@@ -75,11 +82,18 @@ class WrenchServicer(pb_grpc.WrenchServicer):
                 arr = _rows(getattr(request, name), n, 3, name, allow_one=True)
                 if arr is not None:
                     body[name] = arr
+            for name in SENSOR_FIELDS:  # ft [6], tendon_* [k]: the model checks the width and names it
+                values = getattr(request, name)
+                if len(values):
+                    arr = np.array(values, dtype=np.float64)
+                    if arr.size % n:
+                        raise ShapeError(name, f"n_samples ({n}) rows of equal length", (arr.size,))
+                    body[name] = arr.reshape(n, -1) if n > 1 else arr
             if len(request.load_mass):
                 lm = np.array(request.load_mass, dtype=np.float64)
                 body["load_mass"] = float(lm[0]) if lm.size == 1 else lm
             parsed = parse_request(body, state.limits(bundle.robot), state.settings.joint_limit_policy,
-                                   state.settings.max_batch)
+                                   state.settings.max_batch, channel_spec(bundle))
             est = await estimate_batch(bundle, parsed.inputs, state.settings.batch_chunk)
         except WrenchError as exc:
             state.metrics.errors.labels(reason(exc)).inc()

@@ -40,8 +40,6 @@ from service.physics.core import STANDARD_GRAVITY
 
 SAMPLE_CHANNELS = frozenset({"q", "qd", "qdd", "tau", "cur", "g", "load_mass", "load_com", "fap", "ft",
                              "tendon_pos", "tendon_tension"})
-#: Channels that gRPC's Sample message does not have (the WebSocket and HTTP routes take them).
-GRPC_MISSING_CHANNELS = frozenset({"ft", "tendon_pos", "tendon_tension"})
 HELLO_FIELDS = frozenset({"type", "version", "rate_hz", "channels", "payload", "fap", "g", "framing",
                           "drift_time_constant_s"})
 _session_ids = itertools.count(1)
@@ -148,12 +146,6 @@ class StreamSession:
             raise InvalidField("channels", f"robot {robot_id} does not measure {absent[0]!r} (no "
                                            f"{'F/T sensor' if absent[0] == 'ft' else 'tendons'}) and its "
                                            f"{self.bundle.manifest.kind} model does not read it")
-        if transport == "grpc":  # wrench.proto's Sample has no sensor fields (yet)
-            sensors = [c for c in (*channels, *spec.required) if c in GRPC_MISSING_CHANNELS]
-            if sensors:
-                raise InvalidField("channels", f"the gRPC stream cannot carry {sensors[0]!r} (wrench.proto's Sample "
-                                               "has no sensor fields); use the WebSocket stream "
-                                               f"/v1/robots/{robot_id}/stream or HTTP")
         missing = [c for c in spec.required if c not in channels]
         if missing or (spec.one_of and not (set(spec.one_of) & set(channels))):
             what = "q and tau or cur" if spec.one_of and spec.required == ("q",) else spec.describe()

@@ -490,20 +490,84 @@ def test_tool_gravity_stream_with_ft_equals_the_batch(sensor_client):
     assert r.status_code == 422 and r.json()["detail"].startswith("ft: required by this model: q, ft"), r.json()
 
 
-def test_grpc_sessions_refuse_sensor_channels_clearly(sensor_client):
-    """wrench.proto's Sample has no tendon or ft fields: a gRPC session of such a model is refused at the hello."""
-    from service.api.errors import InvalidField
-    from service.api.session import StreamSession
+@pytest.fixture
+def sensor_grpc(sensor_registry):
+    """The app over the sensor registry with its gRPC server on a free port (uvicorn on loopback)."""
+    import threading
+    import time
 
-    client, _ = sensor_client
-    state = client.app.state.wrench
-    for robot in ("continuum", "lwr4"):
-        with pytest.raises(InvalidField) as exc:
-            StreamSession(state, robot, {"type": "hello"}, "grpc")
-        assert "gRPC stream cannot carry" in str(exc.value) and f"/v1/robots/{robot}/stream" in str(exc.value)
-    session = StreamSession(state, "continuum", {"type": "hello"}, "websocket")  # the WebSocket takes them
-    assert session.channels == ("tendon_pos", "tendon_tension")
-    session.close()
+    import grpc
+    import uvicorn
+
+    from service.api.app import create_app
+    from service.api.cli import UVICORN
+    from service.api.proto import wrench_pb2_grpc as pb_grpc
+    from service.api.settings import Settings
+    from service.bundles.registry import Registry
+
+    registry = Registry(sensor_registry, TOKEN)
+    app = create_app(Settings(registry=sensor_registry, token=TOKEN, grpc_port=0), registry)
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, **UVICORN, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 20
+    while not server.started:
+        assert time.monotonic() < deadline and thread.is_alive(), "server did not start"
+        time.sleep(0.02)
+    channel = grpc.insecure_channel(f"127.0.0.1:{app.state.wrench.grpc_port}")
+    yield pb_grpc.WrenchStub(channel), registry
+    channel.close()
+    server.should_exit = True
+    thread.join(10)
+
+
+def test_grpc_carries_the_sensor_channels(sensor_grpc, tendon_recording):
+    """wrench.proto's Sample and EstimateRequest carry ft and the tendons: gRPC answers what the batch run does."""
+    import grpc
+
+    from service.api.proto import wrench_pb2 as pb
+
+    stub, registry = sensor_grpc
+    rec = tendon_recording
+    n = 80
+    pos, ten = np.asarray(rec.tendon_pos)[:n], np.asarray(rec.tendon_tension)[:n]
+    b = registry.get("continuum")
+    offline = b.estimate(JointInputs.build(b.robot, np.zeros((n, 2)), tendon_pos=pos, tendon_tension=ten))
+
+    def continuum_requests():
+        yield pb.StreamRequest(hello=pb.Hello(robot="continuum", rate_hz=50))
+        for i in range(n):
+            yield pb.StreamRequest(sample=pb.Sample(seq=i, tendon_pos=pos[i], tendon_tension=ten[i]))
+        yield pb.StreamRequest(sample=pb.Sample(seq=n, tendon_pos=pos[0][:3], tendon_tension=ten[0]))
+
+    out = list(stub.Stream(continuum_requests(), timeout=30))
+    assert out[0].session.kind == "sequence" and list(out[0].session.channels) == ["tendon_pos", "tendon_tension"]
+    answers = [m.answer for m in out[1:-1]]
+    np.testing.assert_allclose(np.array([a.wrench for a in answers]), offline.wrench, rtol=0, atol=1e-12)
+    assert out[-1].error.seq == n and "tendon_pos" in out[-1].error.detail, out[-1]
+    r = stub.Estimate(pb.EstimateRequest(robot="continuum", n_samples=n, tendon_pos=pos.ravel(),
+                                         tendon_tension=ten.ravel()))
+    np.testing.assert_allclose(np.array(r.wrench).reshape(n, 6), offline.wrench, rtol=0, atol=1e-12)
+
+    tg = registry.get("lwr4")
+    rng = np.random.default_rng(4)
+    q = tg.robot.random_configurations(5, rng, margin=0.1)
+    ft = rng.normal(scale=[5, 5, 5, 0.5, 0.5, 0.5], size=(5, 6))
+    ref = tg.estimate(JointInputs.build(tg.robot, q, ft=ft)).wrench
+    r = stub.Estimate(pb.EstimateRequest(robot="lwr4", n_samples=5, q=q.ravel(), ft=ft.ravel()))
+    np.testing.assert_allclose(np.array(r.wrench).reshape(5, 6), ref, rtol=0, atol=1e-12)
+
+    def lwr4_requests():
+        yield pb.StreamRequest(hello=pb.Hello(robot="lwr4"))
+        for i in range(5):
+            yield pb.StreamRequest(sample=pb.Sample(seq=i, q=q[i], ft=ft[i]))
+
+    out = list(stub.Stream(lwr4_requests(), timeout=30))
+    assert list(out[0].session.channels) == ["q", "ft"]
+    np.testing.assert_allclose(np.array([m.answer.wrench for m in out[1:]]), ref, rtol=0, atol=1e-12)
+    with pytest.raises(grpc.RpcError) as exc:
+        stub.Estimate(pb.EstimateRequest(robot="lwr4", n_samples=2, q=q[:2].ravel(), ft=ft[0, :5]))
+    assert exc.value.code() == grpc.StatusCode.INVALID_ARGUMENT and "ft" in exc.value.details()
 
 
 def test_continuum_bundle_is_ready_and_listed(sensor_client):

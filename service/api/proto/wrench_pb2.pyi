@@ -25,7 +25,7 @@ FLAG_JOINT_LIMIT: Flag
 FLAG_STALE_MODEL: Flag
 
 class EstimateRequest(_message.Message):
-    __slots__ = ("robot", "version", "n_samples", "q", "qd", "qdd", "tau", "cur", "g", "load_mass", "load_com", "fap")
+    __slots__ = ("robot", "version", "n_samples", "q", "qd", "qdd", "tau", "cur", "g", "load_mass", "load_com", "fap", "ft", "tendon_pos", "tendon_tension")
     ROBOT_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     N_SAMPLES_FIELD_NUMBER: _ClassVar[int]
@@ -38,6 +38,9 @@ class EstimateRequest(_message.Message):
     LOAD_MASS_FIELD_NUMBER: _ClassVar[int]
     LOAD_COM_FIELD_NUMBER: _ClassVar[int]
     FAP_FIELD_NUMBER: _ClassVar[int]
+    FT_FIELD_NUMBER: _ClassVar[int]
+    TENDON_POS_FIELD_NUMBER: _ClassVar[int]
+    TENDON_TENSION_FIELD_NUMBER: _ClassVar[int]
     robot: str
     version: str
     n_samples: int
@@ -50,7 +53,10 @@ class EstimateRequest(_message.Message):
     load_mass: _containers.RepeatedScalarFieldContainer[float]
     load_com: _containers.RepeatedScalarFieldContainer[float]
     fap: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, robot: _Optional[str] = ..., version: _Optional[str] = ..., n_samples: _Optional[int] = ..., q: _Optional[_Iterable[float]] = ..., qd: _Optional[_Iterable[float]] = ..., qdd: _Optional[_Iterable[float]] = ..., tau: _Optional[_Iterable[float]] = ..., cur: _Optional[_Iterable[float]] = ..., g: _Optional[_Iterable[float]] = ..., load_mass: _Optional[_Iterable[float]] = ..., load_com: _Optional[_Iterable[float]] = ..., fap: _Optional[_Iterable[float]] = ...) -> None: ...
+    ft: _containers.RepeatedScalarFieldContainer[float]
+    tendon_pos: _containers.RepeatedScalarFieldContainer[float]
+    tendon_tension: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, robot: _Optional[str] = ..., version: _Optional[str] = ..., n_samples: _Optional[int] = ..., q: _Optional[_Iterable[float]] = ..., qd: _Optional[_Iterable[float]] = ..., qdd: _Optional[_Iterable[float]] = ..., tau: _Optional[_Iterable[float]] = ..., cur: _Optional[_Iterable[float]] = ..., g: _Optional[_Iterable[float]] = ..., load_mass: _Optional[_Iterable[float]] = ..., load_com: _Optional[_Iterable[float]] = ..., fap: _Optional[_Iterable[float]] = ..., ft: _Optional[_Iterable[float]] = ..., tendon_pos: _Optional[_Iterable[float]] = ..., tendon_tension: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class EstimateResponse(_message.Message):
     __slots__ = ("robot", "version", "kind", "frame", "n_samples", "wrench", "sigma", "flags", "flag_names", "condition_number", "singular_values", "tau_ext")
@@ -115,7 +121,7 @@ class Hello(_message.Message):
     def __init__(self, robot: _Optional[str] = ..., version: _Optional[str] = ..., rate_hz: _Optional[float] = ..., channels: _Optional[_Iterable[str]] = ..., payload: _Optional[_Union[Payload, _Mapping]] = ..., g: _Optional[_Iterable[float]] = ..., drift_time_constant_s: _Optional[float] = ...) -> None: ...
 
 class Sample(_message.Message):
-    __slots__ = ("seq", "t", "q", "qd", "qdd", "tau", "cur", "g", "load_mass", "load_com", "fap")
+    __slots__ = ("seq", "t", "q", "qd", "qdd", "tau", "cur", "g", "load_mass", "load_com", "fap", "ft", "tendon_pos", "tendon_tension")
     SEQ_FIELD_NUMBER: _ClassVar[int]
     T_FIELD_NUMBER: _ClassVar[int]
     Q_FIELD_NUMBER: _ClassVar[int]
@@ -127,6 +133,9 @@ class Sample(_message.Message):
     LOAD_MASS_FIELD_NUMBER: _ClassVar[int]
     LOAD_COM_FIELD_NUMBER: _ClassVar[int]
     FAP_FIELD_NUMBER: _ClassVar[int]
+    FT_FIELD_NUMBER: _ClassVar[int]
+    TENDON_POS_FIELD_NUMBER: _ClassVar[int]
+    TENDON_TENSION_FIELD_NUMBER: _ClassVar[int]
     seq: int
     t: float
     q: _containers.RepeatedScalarFieldContainer[float]
@@ -138,7 +147,10 @@ class Sample(_message.Message):
     load_mass: float
     load_com: _containers.RepeatedScalarFieldContainer[float]
     fap: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, seq: _Optional[int] = ..., t: _Optional[float] = ..., q: _Optional[_Iterable[float]] = ..., qd: _Optional[_Iterable[float]] = ..., qdd: _Optional[_Iterable[float]] = ..., tau: _Optional[_Iterable[float]] = ..., cur: _Optional[_Iterable[float]] = ..., g: _Optional[_Iterable[float]] = ..., load_mass: _Optional[float] = ..., load_com: _Optional[_Iterable[float]] = ..., fap: _Optional[_Iterable[float]] = ...) -> None: ...
+    ft: _containers.RepeatedScalarFieldContainer[float]
+    tendon_pos: _containers.RepeatedScalarFieldContainer[float]
+    tendon_tension: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, seq: _Optional[int] = ..., t: _Optional[float] = ..., q: _Optional[_Iterable[float]] = ..., qd: _Optional[_Iterable[float]] = ..., qdd: _Optional[_Iterable[float]] = ..., tau: _Optional[_Iterable[float]] = ..., cur: _Optional[_Iterable[float]] = ..., g: _Optional[_Iterable[float]] = ..., load_mass: _Optional[float] = ..., load_com: _Optional[_Iterable[float]] = ..., fap: _Optional[_Iterable[float]] = ..., ft: _Optional[_Iterable[float]] = ..., tendon_pos: _Optional[_Iterable[float]] = ..., tendon_tension: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class Tare(_message.Message):
     __slots__ = ("clear",)

@@ -160,10 +160,16 @@ class NetworkPredictor:
             buf = state["buffer"]
             if buf is None:
                 buf = np.repeat(z32[:1], W, axis=0)
-            seq = np.concatenate([buf[1:], z32], axis=0)  # [W - 1 + k, d]
-            windows = np.lib.stride_tricks.sliding_window_view(seq, W, axis=0).transpose(0, 2, 1)
-            feed = np.ascontiguousarray(windows)  # [k, W, d]
-            state["buffer"] = seq[-W:].copy()
+            if k == 1:  # streaming: shift the window in place (the same values the batch path builds)
+                buf[:-1] = buf[1:]
+                buf[-1] = z32[0]
+                feed = buf[None]  # [1, W, d], contiguous; ONNX Runtime copies its inputs
+                state["buffer"] = buf
+            else:
+                seq = np.concatenate([buf[1:], z32], axis=0)  # [W - 1 + k, d]
+                windows = np.lib.stride_tricks.sliding_window_view(seq, W, axis=0).transpose(0, 2, 1)
+                feed = np.ascontiguousarray(windows)  # [k, W, d]
+                state["buffer"] = seq[-W:].copy()
             seen = state["seen"]
             warming = (seen + np.arange(k)) < W - 1
             state["seen"] = seen + k

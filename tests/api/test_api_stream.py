@@ -575,7 +575,10 @@ def test_continuum_bundle_is_ready_and_listed(sensor_client):
     client, _ = sensor_client
     r = client.get("/readyz")
     assert r.status_code == 200, r.json()
-    assert r.json()["robots"]["continuum"] == {"ok": True, "version": "sequence-1", "kind": "sequence"}
+    from service.bundles.registry import EMBEDDED_ROOT
+
+    shipped = (EMBEDDED_ROOT / "continuum" / "ACTIVE").read_text().strip()
+    assert r.json()["robots"]["continuum"] == {"ok": True, "version": shipped, "kind": "sequence"}
     entry = next(e for e in client.get("/v1/robots").json()["robots"] if e["id"] == "continuum")
     assert entry["kind"] == "sequence" and entry["sensing"] == "tendon" and entry["dof"] == 2, entry
     assert entry.get("problem") is None, entry

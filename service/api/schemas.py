@@ -64,7 +64,12 @@ class EstimateResponse(BaseModel):
     condition_number: float | None | list[float | None] = Field(
         None, description="sigma_max / sigma_min of J^T; null where a direction is unobservable")
     flags: list[str] | list[list[str]] = Field(
-        description="near_singular, out_of_range, warming_up, joint_limit, stale_model")
+        description="near_singular: s_min / s_max of J^T below 0.05 (condition number above 20: the weakest wrench "
+                    "direction's error is amplified 20 times more than the best's; the clients' adapters stop using "
+                    "answers above 100, see clients/README.md); out_of_range: an input outside the model's training "
+                    "range; warming_up: a windowed / filtered model has not seen enough samples of this session; "
+                    "joint_limit: a joint outside its limits; stale_model: the answer's model version is not (or no "
+                    "longer) the robot's active one")
     singular_values: Vector | list[Vector] | None = None
     weak_directions: list[Vector] | list[list[Vector]] | None = Field(
         None, description="unit wrench directions (frame axes) the pose barely observes")

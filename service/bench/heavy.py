@@ -307,6 +307,18 @@ def run_heavy_bench(cfg: HeavyBenchConfig) -> dict[str, Any]:
     }
 
 
+def split_effects(robot: Robot, effects: str, drop: tuple[str, ...] = UNPREDICTABLE_EFFECTS,
+                  ) -> tuple[list[Any], list[Any], list[str]]:
+    """(every effect of the spec, those not named in `drop`, the sorted names removed): the diagnoses' variants.
+
+    The twin draws its random streams only where an effect applies (white noise), so a re-run with fewer effects
+    keeps the same motion and the same noise samples of the effects left in.
+    """
+    every = parse_effects(effects, robot)
+    kept = [e for e in every if e.name not in drop]
+    return every, kept, sorted({e.name for e in every if e.name in drop})
+
+
 def _predict_free_motion(predictor: Any, rec: Recording, robot: Robot, rows: np.ndarray) -> np.ndarray:
     """A free-motion predictor's answer [N, n] over `rows` of `rec`, a fresh state per episode."""
     idx = np.flatnonzero(rows)
@@ -343,9 +355,7 @@ def free_motion_diagnosis(robot: Robot, effects: str, predictors: dict[str, Any]
     from service.physics.core import Physics
 
     fac = np.asarray(robot.sensing.current_to_torque, dtype=float)
-    every = parse_effects(effects, robot)
-    smooth_fx = [e for e in every if e.name not in UNPREDICTABLE_EFFECTS]
-    removed = sorted({e.name for e in every if e.name in UNPREDICTABLE_EFFECTS})
+    every, smooth_fx, removed = split_effects(robot, effects)
     runs = {}
     for label, rec, (free, contact, s) in (("test", test, test_args), ("val", val, val_args)):
         runs[label] = {"smooth": heavy_recording(robot, smooth_fx, free, contact, s, contact_mass_kg=0.0),

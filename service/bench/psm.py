@@ -76,9 +76,11 @@ def rel_err_pct(pred: np.ndarray, y: np.ndarray) -> np.ndarray:
     return 100.0 * np.linalg.norm(pred - y, axis=0) / np.linalg.norm(y, axis=0)
 
 
-def _excitation(robot: Robot, effects: str, n: int, seed: int, contact: float) -> Recording:
+def _excitation(robot: Robot, effects: str | list[Any], n: int, seed: int, contact: float,
+                force_max: float | None = None) -> Recording:
     sc = get_scenarios()["excitation"]
-    return sc.generate(robot, n, seed, parse_effects(effects, robot), no_progress, contact_fraction=contact)
+    fx = parse_effects(effects, robot) if isinstance(effects, str) else list(effects)
+    return sc.generate(robot, n, seed, fx, no_progress, contact_fraction=contact, force_max=force_max)
 
 
 def force_base(robot: Robot, q: np.ndarray, wrench_flange: np.ndarray) -> np.ndarray:
@@ -119,6 +121,131 @@ def stiffness_fits(robot: Robot, rec: Recording, force_est: np.ndarray) -> dict[
     return out
 
 
+#: Effects whose torque a memoryless model of the measured q, qd can at best predict on average: the cable
+#: backlash / Dahl hysteresis of the instrument (its torque depends on the path history since the last reversal).
+HISTORY_EFFECTS = ("backlash",)
+
+
+def _zero_phantoms() -> Any:
+    """The palpation setup with the phantoms made of air (stiffness 0): the same geometry and random draws."""
+    from dataclasses import replace
+
+    from service.sim.scenarios.moving import PalpationSetup, Phantom
+
+    setup = PalpationSetup()
+    return replace(setup, phantoms=tuple(Phantom(p.name, 0.0) for p in setup.phantoms))
+
+
+def psm_recording(robot: Robot, kind: str, effects: str | list[Any], n: int, seed: int,
+                  contact: bool = True) -> Recording:
+    """One of the bench's recordings: kind "free" / "contact" (excitation, pushes in every episode) / "palpation".
+
+    contact=False re-runs the same protocol (same motion, same random draws) with the contact force made zero:
+    the pushes at 0 N, the phantoms at 0 N/m.
+    """
+    fx = parse_effects(effects, robot) if isinstance(effects, str) else list(effects)
+    if kind == "free":
+        return _excitation(robot, fx, n, seed, 0.0)
+    if kind == "contact":
+        return _excitation(robot, fx, n, seed, 1.0, force_max=None if contact else 0.0)
+    if kind == "palpation":
+        kw = {} if contact else {"setup": _zero_phantoms()}
+        return get_scenarios()["palpation"].generate(robot, n, seed, fx, no_progress, **kw)
+    raise ValueError(f"psm_recording: kind must be free, contact or palpation, got {kind!r}")
+
+
+def _regenerate(robot: Robot, rec: Recording, kind: str, effects: list[Any], n: int, seed: int,
+                contact: bool) -> Recording:
+    out = psm_recording(robot, kind, effects, n, seed, contact)
+    if out.n_samples != rec.n_samples or not np.allclose(out.t, rec.t):
+        raise RuntimeError(f"psm diagnosis: the re-run {kind} recording does not match the original")
+    return out
+
+
+def psm_diagnosis(robot: Robot, effects: str, free_pred: dict[str, np.ndarray], recs: dict[str, Recording],
+                  args: dict[str, tuple[int, int]], mapping: Any) -> dict[str, Any]:
+    """Where the PSM bench's error comes from (issue 8), measured by re-running the twin without what q, qd miss.
+
+    recs: the bench's "free", "contact" and "palpation" recordings; args[kind] = (n, seed) that made them.
+    free_pred: each model's predicted joint torque [N, n] on recs["free"] (N·m; N for the insertion).
+    Variants (the same motion and noise samples, `split_effects`):
+    - "smooth": without the unpredictable effects (ripple, commutation, noise, quantisation: `UNPREDICTABLE_EFFECTS`)
+      and without the contact force: the torque a perfect memoryless model of the measured q, qd could predict;
+    - "smooth-no-backlash": also without the cable backlash / hysteresis (`HISTORY_EFFECTS`);
+    - "ideal": every effect (the same noise samples) without the contact force.
+    Table I (free test recording), per joint, as % of the measured torque's range (NRMSE* of Table I):
+    floor = RMS(measured - smooth) / range, the same with the backlash removed too, the inertial torque
+    RMS(M(q) q̈) / range (what q, qd alone do not fix; an upper bound: a net may learn its mean given q, qd), and each
+    model's NRMSE against the measured (Table I) and against the smooth torque.
+    Table II / III: tau_ext through the bench's mapping (`mapping`: the estimators' damped J^-T at the measured q,
+    F = J^-T tau_ext, base axes): "mapping" = the true J^T F (the mapping alone); tau_variant - tau_measured:
+    "ideal" = the mapping and what the contact load changes beyond J^T F
+    (tendon stretch, backlash under load), "smooth" = a perfect free-motion model of q, qd (mapping + floor).
+    Diagnosis only: nothing here is fitted.
+    """
+    from service.bench.heavy import UNPREDICTABLE_EFFECTS, split_effects
+    from service.estimators.residual import damped_wrench
+    from service.learning.train_residual import measured
+
+    every, smooth_fx, removed = split_effects(robot, effects)
+    _, smooth_nb, removed_nb = split_effects(robot, effects, UNPREDICTABLE_EFFECTS + HISTORY_EFFECTS)
+    variants = {"ideal": every, "smooth": smooth_fx, "smooth-no-backlash": smooth_nb}
+    free = recs["free"]
+    y = measured(robot, free, "tau")
+    rng_y = np.ptp(y, axis=0)
+
+    def pct(e: np.ndarray) -> list[float]:
+        return (100.0 * np.sqrt(np.mean(e**2, axis=0)) / rng_y).tolist()
+
+    ys = measured(robot, _regenerate(robot, free, "free", smooth_fx, *args["free"], True), "tau")
+    ysn = measured(robot, _regenerate(robot, free, "free", smooth_nb, *args["free"], True), "tau")
+    phys = Physics(robot)
+    inertial = (phys.rnea(free.q, free.qd, free.qdd, free.gravity)
+                - phys.rnea(free.q, free.qd, np.zeros_like(free.qdd), free.gravity))
+    table1 = {"floor_nrmse_pct": pct(y - ys), "floor_with_backlash_nrmse_pct": pct(y - ysn),
+              "inertial_nrmse_pct": pct(inertial),
+              "models": {name: {"vs_measured": pct(p - y), "vs_smooth": pct(p - ys)} for name, p in free_pred.items()}}
+
+    def forces(kind: str) -> tuple[Recording, dict[str, np.ndarray]]:
+        rec = recs[kind]
+        tau_meas = measured(robot, rec, "tau")
+        J = mapping.jacobian(rec.q)
+        from service.learning.train_residual import true_tau_ext
+
+        F, _, _, _ = damped_wrench(J, true_tau_ext(robot, rec), mapping.damping, mapping.singular_ratio)
+        out = {"mapping": force_base(robot, rec.q, F)}
+        for label in ("ideal", "smooth"):
+            alt = _regenerate(robot, rec, kind, variants[label], *args[kind], False)
+            F, _, _, _ = damped_wrench(J, measured(robot, alt, "tau") - tau_meas, mapping.damping,
+                                       mapping.singular_ratio)
+            out[label] = force_base(robot, rec.q, F)
+        return rec, out
+
+    contact, f_var = forces("contact")
+    assert contact.wrench is not None
+    f_true = force_base(robot, contact.q, contact.wrench)
+    table2 = {label: {"nrmse_pct": nrmse_pct(f, f_true).tolist(),
+                      "rmse_n": np.sqrt(np.mean((f - f_true) ** 2, axis=0)).tolist()} for label, f in f_var.items()}
+    palp, f_palp = forces("palpation")
+    up = -STANDARD_GRAVITY / np.linalg.norm(STANDARD_GRAVITY)
+    f_normal = np.asarray(palp.extra["x_force"])
+    phantom = np.asarray(palp.extra["x_phantom"])
+    touching = f_normal > 0
+    table3: dict[str, Any] = {}
+    for label, f in f_palp.items():
+        fits = stiffness_fits(robot, palp, f)
+        for ph, d in fits.items():
+            sel = touching & (phantom == int(ph.split("-")[1]))
+            err = f[sel] @ up - f_normal[sel]
+            table3.setdefault(ph, {})[label] = {
+                "avg_k": d["avg_pm"], "avg_rel_err_pct": d["avg_rel_err_pct"],
+                "max_point_rel_err_pct": d["max_point_rel_err_pct"],
+                "normal_force_rmse_n": float(np.sqrt(np.mean(err**2))), "normal_force_bias_n": float(np.mean(err)),
+                "mean_true_force_n": float(np.mean(f_normal[sel]))}
+    return {"removed_effects": removed, "removed_with_backlash": removed_nb, "table_I": table1, "table_II": table2,
+            "table_III": table3}
+
+
 def run_psm_bench(cfg: PSMBenchConfig) -> dict[str, Any]:
     from service.estimators.residual import ResidualEstimator, build_features
     from service.learning.train_residual import (
@@ -140,10 +267,10 @@ def run_psm_bench(cfg: PSMBenchConfig) -> dict[str, Any]:
     robot = get_robot("psm")
     log(f"simulating {n_train} training episodes and the test recordings")
     train = _excitation(robot, cfg.effects, n_train, cfg.seed + TRAIN_SEED, 0.0)
-    free = _excitation(robot, cfg.effects, n_test, cfg.seed + FREE_TEST_SEED, 0.0)
-    contact = _excitation(robot, cfg.effects, n_test, cfg.seed + CONTACT_TEST_SEED, 1.0)
-    palp = get_scenarios()["palpation"].generate(robot, n_points, cfg.seed + PALPATION_SEED,
-                                                  parse_effects(cfg.effects, robot), no_progress)
+    args = {"free": (n_test, cfg.seed + FREE_TEST_SEED), "contact": (n_test, cfg.seed + CONTACT_TEST_SEED),
+            "palpation": (n_points, cfg.seed + PALPATION_SEED)}
+    recs = {kind: psm_recording(robot, kind, cfg.effects, *a) for kind, a in args.items()}
+    free, contact, palp = recs["free"], recs["contact"], recs["palpation"]
     l2_grid = cfg.l2_grid or ((1e-5,) if q else (1e-4, 1e-5, 1e-6))
     tcfg = TrainConfig(epochs=epochs, seed=cfg.seed, threads=cfg.threads, samples_per_epoch=cfg.samples_per_epoch)
     kinds = list(MODELS[:2]) + (["gru", "cnn-gru"] if cfg.sequence else [])
@@ -194,6 +321,8 @@ def run_psm_bench(cfg: PSMBenchConfig) -> dict[str, Any]:
         out = run_by_episode(est, palp, robot)
         f_est_palp[name] = force_base(robot, palp.q, out.wrench)
         table3[name] = stiffness_fits(robot, palp, f_est_palp[name])
+    log("diagnosis: the twin re-run without what q, qd cannot predict")
+    diagnosis = psm_diagnosis(robot, cfg.effects, pred_free, recs, args, ests["identified"])
     cfg.out_dir.mkdir(parents=True, exist_ok=True)
     plots = plot_psm(robot, free, y_free, pred_free, contact, f_true, f_est_contact, palp, f_est_palp, cfg.out_dir)
     return {
@@ -203,7 +332,8 @@ def run_psm_bench(cfg: PSMBenchConfig) -> dict[str, Any]:
                    "palpation_samples": palp.n_samples, "epochs": epochs, "l2_grid": list(l2_grid),
                    "seeds": {"train": cfg.seed + TRAIN_SEED, "free": cfg.seed + FREE_TEST_SEED,
                              "contact": cfg.seed + CONTACT_TEST_SEED, "palpation": cfg.seed + PALPATION_SEED}},
-        "models": names, "table_I": table1, "table_II": table2, "table_III": table3, "training": info,
+        "models": names, "table_I": table1, "table_II": table2, "table_III": table3, "diagnosis": diagnosis,
+        "training": info,
         "identified": {"fc": ident.fc.tolist(), "fv": ident.fv.tolist()},
         "paper": {"table_I": PAPER_TABLE_I, "table_II": PAPER_TABLE_II, "table_III": PAPER_TABLE_III},
         "plots": plots, "seconds": time.time() - t0,
@@ -282,7 +412,8 @@ def render_markdown(res: dict[str, Any]) -> str:
     c = res["config"]
     L = [f"PSM twin (`{c['effects']}`), 1 kHz; training {c['train_episodes']} free excitation episodes "
          f"({c['train_samples']} samples; seed 002: ~415,000), {c['epochs']} epochs, L2 chosen on validation "
-         f"from {c['l2_grid']} (chosen: " + ", ".join(f"{k} {v.get('l2', '-')}" for k, v in res['training'].items())
+         f"from {c['l2_grid']} (chosen: " + ", ".join(f"{k} {v.get('l2_per_joint', v.get('l2', '-'))}"
+                                 for k, v in res['training'].items())
          + "); test "
          f"recordings: free {c['free_test_samples']}, contact {c['contact_test_samples']}, palpation "
          f"{c['palpation_samples']} samples ({c['palpation_points_per_phantom']} points per phantom). Seeds "
@@ -326,8 +457,46 @@ def render_markdown(res: dict[str, Any]) -> str:
         pp = PAPER_TABLE_III.get(ph, ("", ""))
         L.append(f"| {ph} | {first[ph]['true']:g} | {first[ph]['avg_ft']:.1f} | " + " | ".join(cells) +
                  f" | {pp[0]} / {pp[1]} |")
+    if "diagnosis" in res:
+        L += _diagnosis_markdown(res)
     L += ["", "Plots (seed 002 Figs. 7, 9, 11): " + ", ".join(f"`{p}`" for p in res["plots"])]
     return "\n".join(L)
+
+
+def _diagnosis_markdown(res: dict[str, Any]) -> list[str]:
+    d = res["diagnosis"]
+    t1 = d["table_I"]
+    L = ["", "**Diagnosis** (`psm_diagnosis`: the twin re-run on the same protocols and seeds; removed for the "
+         f"\"smooth\" torque: {', '.join(d['removed_effects'])}; nothing here is fitted). Table I per joint, % of the "
+         "measured torque's range:", "", "| | τ1 | τ2 | f3 | τ4 | τ5 | τ6 | mean |",
+         "|---|---|---|---|---|---|---|---|"]
+
+    def row(label: str, v: list[float]) -> str:
+        return f"| {label} | " + " | ".join(f"{x:.2f}" for x in v) + f" | {np.mean(v):.2f} |"
+
+    L.append(row("floor: measured vs smooth (what no q, qd model predicts)", t1["floor_nrmse_pct"]))
+    L.append(row("the same with the cable backlash / hysteresis removed too", t1["floor_with_backlash_nrmse_pct"]))
+    L.append(row("inertial torque M(q)q̈ (q, qd only: not an input; upper bound)", t1["inertial_nrmse_pct"]))
+    for name, v in t1["models"].items():
+        L.append(row(f"{LABELS.get(name, name)} vs measured (Table I)", v["vs_measured"]))
+        L.append(row(f"{LABELS.get(name, name)} vs smooth (its own error)", v["vs_smooth"]))
+    L += ["", "Force a perfect free-motion model would give through the same damped J^-T: \"mapping\" = the true "
+              "J^T F (the mapping alone); tau_ext = tau_variant - tau_measured: \"ideal\" = the twin's own "
+              "free-motion torque with the same noise samples (mapping + "
+              "what the contact load changes beyond J^T F), \"smooth\" = a perfect model of q, qd (mapping + floor).",
+          "", "| Table II | F_x | F_y | F_z | RMSE (N) |", "|---|---|---|---|---|"]
+    for label, v in d["table_II"].items():
+        L.append(f"| {label} | " + " | ".join(f"{x:.2f}" for x in v["nrmse_pct"]) + " | " +
+                 ", ".join(f"{x:.3f}" for x in v["rmse_n"]) + " |")
+    L += ["", "| Table III | mapping: k (error) | ideal: k (error) | smooth: k (error) | smooth: normal-force "
+              "RMSE / bias / mean true force in contact (N) |", "|---|---|---|---|---|"]
+    for ph, v in d["table_III"].items():
+        mp, i, sm = v["mapping"], v["ideal"], v["smooth"]
+        L.append(f"| {ph} | {mp['avg_k']:.1f} ({mp['avg_rel_err_pct']:.1f} %) | {i['avg_k']:.1f} "
+                 f"({i['avg_rel_err_pct']:.1f} %) | {sm['avg_k']:.1f} "
+                 f"({sm['avg_rel_err_pct']:.1f} %) | {sm['normal_force_rmse_n']:.3f} / "
+                 f"{sm['normal_force_bias_n']:+.3f} / {sm['mean_true_force_n']:.3f} |")
+    return L
 
 
 def write_json(res: dict[str, Any], path: Path) -> None:

@@ -46,6 +46,7 @@ from service.estimators.residual import (
 )
 from service.learning.dynamics_nets import (
     DynamicsNetConfig,
+    JointMLPs,
     ModelKind,
     build_dynamics_net,
     export_onnx,
@@ -240,6 +241,19 @@ class FreeMotionNet:
                                 self.y_norm.std, window, kind=self.kind)
 
 
+def _joint_slices(model: nn.Module, j: int) -> dict[str, tuple[slice | int, ...]]:
+    """State-dict entries (name -> index) holding network j of a `JointMLPs` (nothing else depends on them)."""
+    h = model.hidden
+    rows = slice(j * h, (j + 1) * h)
+    return {"first.weight": (rows,), "first.bias": (rows,), "w_out": (j,), "b_out": (j,)}
+
+
+def _copy_joint(dst: dict[str, torch.Tensor], src: dict[str, torch.Tensor], model: nn.Module, j: int) -> None:
+    """Copy network j's parameters from state dict src into state dict dst (in place)."""
+    for name, idx in _joint_slices(model, j).items():
+        dst[name][idx] = src[name][idx].detach().clone()
+
+
 def _l2(model: nn.Module) -> torch.Tensor:
     ws = model.weights() if hasattr(model, "weights") else [p for n, p in model.named_parameters() if "weight" in n]
     return sum((w**2).sum() for w in ws)  # type: ignore[return-value]
@@ -277,19 +291,44 @@ def train_network(kind: ModelKind, x: np.ndarray, y: np.ndarray, episodes: np.nd
     n_tr = x.shape[0]
     per_epoch = n_tr if cfg.samples_per_epoch is None else min(n_tr, cfg.samples_per_epoch)
     best, best_state, best_epoch, stale = math.inf, copy.deepcopy(model.state_dict()), 0, 0
+    # Per-joint networks are independent (seed 002 §III.A: "each joint's identification error is used to train the
+    # respective neural network"): each keeps its own best epoch on its own validation loss, so that one noisy
+    # joint's validation curve does not stop or pick the epoch of the others.
+    per_joint = isinstance(model, JointMLPs)
+    best_j = np.full(net_cfg.n_outputs, math.inf)
+    best_epoch_j = np.zeros(net_cfg.n_outputs, dtype=int)
     hist: list[dict[str, float]] = []
     t0 = time.time()
 
-    def val_loss() -> float:
+    def val_losses() -> np.ndarray:
         model.eval()
-        total = 0.0
+        total = np.zeros(net_cfg.n_outputs)
         with torch.no_grad():
             for lo in range(0, x_val.shape[0], 8192):
                 rows = np.arange(lo, min(lo + 8192, x_val.shape[0]))
                 pred = model(torch.from_numpy(take_va(rows)))
-                total += float(((pred - yv[rows]) ** 2).sum())
+                total += ((pred - yv[rows]) ** 2).sum(dim=0).double().numpy()
         model.train()
         return total / max(1, x_val.shape[0])
+
+    def keep_best(epoch: int) -> tuple[float, bool]:
+        """Validate; keep the best state (per joint for JointMLPs). (validation loss, improved)."""
+        nonlocal best, best_state, best_epoch
+        vj = val_losses()
+        v = float(vj.sum())
+        if per_joint:
+            better = vj < best_j - 1e-9
+            if better.any():
+                state = model.state_dict()
+                for j in np.flatnonzero(better):
+                    _copy_joint(best_state, state, model, int(j))
+                best_j[better], best_epoch_j[better] = vj[better], epoch
+                best, best_epoch = float(best_j.sum()), epoch
+            return v, bool(better.any())
+        if v < best - 1e-9:
+            best, best_state, best_epoch = v, copy.deepcopy(model.state_dict()), epoch
+            return v, True
+        return v, False
 
     if cfg.optimizer == "lbfgs" and not net_cfg.sequence:
         rows_all = np.arange(n_tr) if n_tr <= cfg.lbfgs_rows else np.sort(rng.choice(n_tr, cfg.lbfgs_rows, False))
@@ -310,16 +349,13 @@ def train_network(kind: ModelKind, x: np.ndarray, y: np.ndarray, episodes: np.nd
             opt.step(closure)
             with torch.no_grad():
                 tr_loss = float(((model(xb_all) - yb_all) ** 2).sum(dim=1).mean())
-            v = val_loss()
+            v, improved = keep_best(epoch)
             hist.append({"epoch": epoch, "train": tr_loss, "val": v, "lr": 1.0})
             if log:
                 log(f"{kind} L-BFGS step {epoch + 1}/{cfg.epochs}: train {tr_loss:.4g} val {v:.4g}")
-            if v < best - 1e-9:
-                best, best_state, best_epoch, stale = v, copy.deepcopy(model.state_dict()), epoch, 0
-            else:
-                stale += 1
-                if stale >= cfg.patience:
-                    break
+            stale = 0 if improved else stale + 1
+            if stale >= cfg.patience:
+                break
     for epoch in range(cfg.epochs if not (cfg.optimizer == "lbfgs" and not net_cfg.sequence) else 0):
         frac = epoch / max(1, cfg.epochs - 1)
         lr = cfg.lr * (cfg.lr_final + (1 - cfg.lr_final) * 0.5 * (1 + math.cos(math.pi * frac)))
@@ -338,20 +374,19 @@ def train_network(kind: ModelKind, x: np.ndarray, y: np.ndarray, episodes: np.nd
             total.backward()
             opt.step()
             run += float(loss.detach()) * rows.shape[0]
-        v = val_loss()
+        v, improved = keep_best(epoch)
         hist.append({"epoch": epoch, "train": run / per_epoch, "val": v, "lr": lr})
         if log:
             log(f"{kind} epoch {epoch + 1}/{cfg.epochs}: train {run / per_epoch:.4g} val {v:.4g}")
-        if v < best - 1e-9:
-            best, best_state, best_epoch, stale = v, copy.deepcopy(model.state_dict()), epoch, 0
-        else:
-            stale += 1
-            if stale >= cfg.patience:
-                break
+        stale = 0 if improved else stale + 1
+        if stale >= cfg.patience:
+            break
     model.load_state_dict(best_state)
     model.eval()
     history = {"best_epoch": best_epoch, "best_val_mse_normalised": best, "epochs_run": len(hist),
                "seconds": time.time() - t0, "curve": hist}
+    if per_joint:
+        history |= {"best_epoch_per_joint": best_epoch_j.tolist(), "best_val_per_joint": best_j.tolist()}
     return FreeMotionNet(kind, net_cfg, model, x_norm, y_norm, list(channels), target, cfg, history)
 
 
@@ -362,14 +397,30 @@ def train_network_l2(kind: ModelKind, x: np.ndarray, y: np.ndarray, episodes: np
 
     best: FreeMotionNet | None = None
     search = {}
+    nets = []
     for l2 in l2_grid:
         net = train_network(kind, x, y, episodes, cfg=replace(cfg, l2=float(l2)), **kw)
-        search[f"{l2:g}"] = net.history["best_val_mse_normalised"]
+        nets.append((float(l2), net))
+        search[f"{l2:g}"] = net.history.get("best_val_per_joint", net.history["best_val_mse_normalised"])
         if best is None or net.history["best_val_mse_normalised"] < best.history["best_val_mse_normalised"]:
             best = net
     assert best is not None
     best.history["l2_search"] = search
     best.history["l2"] = best.train_cfg.l2
+    if isinstance(best.model, JointMLPs) and len(nets) > 1:
+        # Each joint's network takes the coefficient with its own lowest validation loss (the networks are
+        # independent; the scalers are fitted on the same rows for every coefficient, so the parts fit together).
+        state = best.model.state_dict()
+        val_j = np.array([n.history["best_val_per_joint"] for _, n in nets])  # [grid, joints]
+        pick = np.argmin(val_j, axis=0)
+        for j, k in enumerate(pick):
+            _copy_joint(state, nets[int(k)][1].model.state_dict(), best.model, j)
+        best.model.load_state_dict(state)
+        best.model.eval()
+        best._onnx = None
+        best.history["l2_per_joint"] = [nets[int(k)][0] for k in pick]
+        best.history["best_val_per_joint"] = val_j[pick, np.arange(val_j.shape[1])].tolist()
+        best.history["best_val_mse_normalised"] = float(np.sum(best.history["best_val_per_joint"]))
     return best
 
 

@@ -61,7 +61,7 @@ class PSMBenchConfig:
     epochs: int = 0  # 0: 40 full / 8 quick
     samples_per_epoch: int | None = None  # 0: all
     sequence: bool = False  # also train the GRU and CNN-GRU
-    l2_grid: tuple[float, ...] = ()  # () = (1e-4, 1e-5, 1e-6) full / (1e-5,) quick, chosen on validation
+    l2_grid: tuple[float, ...] = ()  # () = (1e-3, 1e-4, 1e-5, 1e-6) full / (1e-5,) quick, chosen on validation
     seed: int = 0
     threads: int = 1
     out_dir: Path = Path("runs/bench-psm")
@@ -271,7 +271,7 @@ def run_psm_bench(cfg: PSMBenchConfig) -> dict[str, Any]:
             "palpation": (n_points, cfg.seed + PALPATION_SEED)}
     recs = {kind: psm_recording(robot, kind, cfg.effects, *a) for kind, a in args.items()}
     free, contact, palp = recs["free"], recs["contact"], recs["palpation"]
-    l2_grid = cfg.l2_grid or ((1e-5,) if q else (1e-4, 1e-5, 1e-6))
+    l2_grid = cfg.l2_grid or ((1e-5,) if q else (1e-3, 1e-4, 1e-5, 1e-6))
     tcfg = TrainConfig(epochs=epochs, seed=cfg.seed, threads=cfg.threads, samples_per_epoch=cfg.samples_per_epoch)
     kinds = list(MODELS[:2]) + (["gru", "cnn-gru"] if cfg.sequence else [])
     ests: dict[str, ResidualEstimator] = {}

@@ -61,7 +61,7 @@ class PSMBenchConfig:
     epochs: int = 0  # 0: 40 full / 8 quick
     samples_per_epoch: int | None = None  # 0: all
     sequence: bool = False  # also train the GRU and CNN-GRU
-    l2_grid: tuple[float, ...] = ()  # () = (1e-3, 1e-4, 1e-5, 1e-6) full / (1e-5,) quick, chosen on validation
+    l2_grid: tuple[float, ...] = ()  # () = (1e-3, ..., 1e-7) full / (1e-5,) quick, chosen on validation
     seed: int = 0
     threads: int = 1
     out_dir: Path = Path("runs/bench-psm")
@@ -87,6 +87,20 @@ def force_base(robot: Robot, q: np.ndarray, wrench_flange: np.ndarray) -> np.nda
     """Flange force in base axes (N): R_flange f (forces are the same at every point of the tool)."""
     R = Physics(robot).frame_pose(q, "flange")[:, :3, :3]
     return np.einsum("nij,nj->ni", R, wrench_flange[:, :3])
+
+
+def tool_point_force(robot: Robot, q: np.ndarray, tau_ext: np.ndarray) -> np.ndarray:
+    """Force [N, 3] (N, base axes) at the `tool` point that best explains tau_ext [N, n] (N·m; N for the insertion).
+
+    Seed 002 eq. 5 estimates "the external force acting on the tool-tip": a point force f with no moment, so
+    tau_ext = J_p^T f with J_p [3, n] the tool point's position Jacobian (base axes); least squares over the n
+    joints, f = (J_p J_p^T)^-1 J_p tau_ext (3 unknowns from 6 equations, no damping). Unlike the 6-D wrench
+    inverse, it does not divide by the wrist's small lever arms.
+    """
+    Jp = Physics(robot).jacobian(q, "tool", "base")[:, :3]
+    A = np.einsum("nik,njk->nij", Jp, Jp)
+    b = np.einsum("nik,nk->ni", Jp, tau_ext)
+    return np.linalg.solve(A, b[..., None])[..., 0]
 
 
 def stiffness_fits(robot: Robot, rec: Recording, force_est: np.ndarray) -> dict[str, Any]:
@@ -180,7 +194,8 @@ def psm_diagnosis(robot: Robot, effects: str, free_pred: dict[str, np.ndarray], 
     Table II / III: tau_ext through the bench's mapping (`mapping`: the estimators' damped J^-T at the measured q,
     F = J^-T tau_ext, base axes): "mapping" = the true J^T F (the mapping alone); tau_variant - tau_measured:
     "ideal" = the mapping and what the contact load changes beyond J^T F
-    (tendon stretch, backlash under load), "smooth" = a perfect free-motion model of q, qd (mapping + floor).
+    (tendon stretch, backlash under load), "smooth" = a perfect free-motion model of q, qd (mapping + floor);
+    Table II also through `tool_point_force` (the 3-D tool-tip force by least squares, rows "..., tool-point force").
     Diagnosis only: nothing here is fitted.
     """
     from service.bench.heavy import UNPREDICTABLE_EFFECTS, split_effects
@@ -212,13 +227,16 @@ def psm_diagnosis(robot: Robot, effects: str, free_pred: dict[str, np.ndarray], 
         J = mapping.jacobian(rec.q)
         from service.learning.train_residual import true_tau_ext
 
-        F, _, _, _ = damped_wrench(J, true_tau_ext(robot, rec), mapping.damping, mapping.singular_ratio)
-        out = {"mapping": force_base(robot, rec.q, F)}
+        tau = {"mapping": true_tau_ext(robot, rec)}
         for label in ("ideal", "smooth"):
             alt = _regenerate(robot, rec, kind, variants[label], *args[kind], False)
-            F, _, _, _ = damped_wrench(J, measured(robot, alt, "tau") - tau_meas, mapping.damping,
-                                       mapping.singular_ratio)
+            tau[label] = measured(robot, alt, "tau") - tau_meas
+        out = {}
+        for label, t in tau.items():
+            F, _, _, _ = damped_wrench(J, t, mapping.damping, mapping.singular_ratio)
             out[label] = force_base(robot, rec.q, F)
+            if kind == "contact":
+                out[f"{label}, tool-point force"] = tool_point_force(robot, rec.q, t)
         return rec, out
 
     contact, f_var = forces("contact")
@@ -271,7 +289,7 @@ def run_psm_bench(cfg: PSMBenchConfig) -> dict[str, Any]:
             "palpation": (n_points, cfg.seed + PALPATION_SEED)}
     recs = {kind: psm_recording(robot, kind, cfg.effects, *a) for kind, a in args.items()}
     free, contact, palp = recs["free"], recs["contact"], recs["palpation"]
-    l2_grid = cfg.l2_grid or ((1e-5,) if q else (1e-3, 1e-4, 1e-5, 1e-6))
+    l2_grid = cfg.l2_grid or ((1e-5,) if q else (1e-3, 1e-4, 1e-5, 1e-6, 1e-7))
     tcfg = TrainConfig(epochs=epochs, seed=cfg.seed, threads=cfg.threads, samples_per_epoch=cfg.samples_per_epoch)
     kinds = list(MODELS[:2]) + (["gru", "cnn-gru"] if cfg.sequence else [])
     ests: dict[str, ResidualEstimator] = {}
@@ -310,9 +328,13 @@ def run_psm_bench(cfg: PSMBenchConfig) -> dict[str, Any]:
         out = run_by_episode(est, contact, robot)
         f_est = force_base(robot, contact.q, out.wrench)
         f_est_contact[name] = f_est
+        assert out.tau_ext is not None
+        f_tip = tool_point_force(robot, contact.q, out.tau_ext)
         table2[name] = {"nrmse_pct": nrmse_pct(f_est, f_true).tolist(),
                         "rmse_n": np.sqrt(np.mean((f_est - f_true) ** 2, axis=0)).tolist(),
-                        "near_singular_samples": int(np.sum(out.flags & 1))}
+                        "near_singular_samples": int(np.sum(out.flags & 1)),
+                        "tool_point_nrmse_pct": nrmse_pct(f_tip, f_true).tolist(),
+                        "tool_point_rmse_n": np.sqrt(np.mean((f_tip - f_true) ** 2, axis=0)).tolist()}
 
     log("Table III: palpation stiffness")
     table3 = {}
@@ -436,11 +458,18 @@ def render_markdown(res: dict[str, Any]) -> str:
         L += ["", f"Per-joint vs single network gap (mean NRMSE*, SNN - PM): ours {gap:.2f} points, seed 002 "
                   f"{np.mean(PAPER_TABLE_I['SNN* (seed 002)']) - np.mean(PAPER_TABLE_I['PM* (seed 002)']):.2f} "
                   "points."]
-    L += ["", "**Table II** — Cartesian force NRMSE (%) over the contact episodes (pushes and free gaps), base axes",
+    L += ["", "**Table II** — Cartesian force NRMSE (%) over the contact episodes (pushes and free gaps), base axes: "
+              "the estimators' damped 6-D J^-T (flange wrench) and, below, the 3-D force at the tool point by least "
+              "squares on the same tau_ext (`tool_point_force`, seed 002 eq. 5's tool-tip force)",
           "", "| method | F_x | F_y | F_z | RMSE (N) |", "|---|---|---|---|---|"]
     for name, v in res["table_II"].items():
         L.append(f"| {LABELS.get(name, name)} (ours) | " + " | ".join(f"{x:.2f}" for x in v["nrmse_pct"]) +
                  " | " + ", ".join(f"{x:.3f}" for x in v["rmse_n"]) + " |")
+    for name, v in res["table_II"].items():
+        if "tool_point_nrmse_pct" in v:
+            L.append(f"| {LABELS.get(name, name)}, tool-point force (ours) | " +
+                     " | ".join(f"{x:.2f}" for x in v["tool_point_nrmse_pct"]) + " | " +
+                     ", ".join(f"{x:.3f}" for x in v["tool_point_rmse_n"]) + " |")
     for name, row in PAPER_TABLE_II.items():
         L.append(f"| {name} | " + " | ".join(f"{x:.2f}" for x in row) + " | |")
     L += ["", "**Table III** — palpation stiffness (N/m): average over the points, estimated (per method) and from "

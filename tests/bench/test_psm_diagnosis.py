@@ -5,7 +5,14 @@ import pytest
 
 pytest.importorskip("pinocchio")
 
-from service.bench.psm import force_base, nrmse_pct, psm_diagnosis, psm_recording, stiffness_fits  # noqa: E402
+from service.bench.psm import (  # noqa: E402
+    force_base,
+    nrmse_pct,
+    psm_diagnosis,
+    psm_recording,
+    stiffness_fits,
+    tool_point_force,
+)
 from service.estimators.residual import IdentifiedPredictor, ResidualEstimator, damped_wrench  # noqa: E402
 from service.learning.train_residual import fit_identified, measured, true_tau_ext  # noqa: E402
 from service.robots import get_robot  # noqa: E402
@@ -56,6 +63,9 @@ def test_mapping_and_ideal_model(case):
     ideal, smooth = (np.asarray(d["table_II"][k]["rmse_n"]) for k in ("ideal", "smooth"))
     np.testing.assert_allclose(ideal, d["table_II"]["mapping"]["rmse_n"], rtol=0.02)
     assert np.all(smooth > ideal)
+    # a point force at the tool explains J^T F exactly: the tool-point mapping of the true tau_ext is exact
+    assert np.max(d["table_II"]["mapping, tool-point force"]["rmse_n"]) < 1e-9
+    np.testing.assert_allclose(tool_point_force(robot, rec.q, true_tau_ext(robot, rec)), f_true, atol=1e-9)
     fits = stiffness_fits(robot, recs["palpation"], force_base(
         robot, recs["palpation"].q, damped_wrench(mapping.jacobian(recs["palpation"].q),
                                                   true_tau_ext(robot, recs["palpation"]), mapping.damping,

@@ -150,8 +150,8 @@ class Trained:
     def estimator(self, robot: Any = CONTINUUM_ROBOT, inputs: Sequence[tuple[str, int]] = SEED004_INPUTS,
                   outputs: Sequence[str] = ("f_x", "f_y")) -> SequenceEstimator:
         return SequenceEstimator(robot, self.onnx, window=self.config.window, low=self.scaling.x.low,
-                                 high=self.scaling.x.high, out_mean=self.scaling.y.centre,
-                                 out_std=self.scaling.y.half_range, inputs=inputs, outputs=outputs, name=self.name)
+                                 high=self.scaling.x.high, out_mean=self.scaling.y.mean,
+                                 out_std=self.scaling.y.std, inputs=inputs, outputs=outputs, name=self.name)
 
 
 def _key(payload: dict[str, Any]) -> str:

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +49,7 @@ from service.estimators.base import (
 from service.estimators.identified import IdentifiedModel
 from service.estimators.jacobian import WEAK_DIRECTION_RATIO, observability
 from service.estimators.kalman import JointKalman, KalmanParams
+from service.estimators.scaling import MinMax
 from service.robots.robot import Robot
 
 #: Input channels a free-motion network may take, in this order.
@@ -95,35 +95,6 @@ def build_features(channels: Sequence[str], q: np.ndarray, qd: np.ndarray | None
         elif ch == "load_mass":
             parts.append(np.zeros((q.shape[0], 1)) if load_mass is None else np.asarray(load_mass).reshape(-1, 1))
     return np.concatenate(parts, axis=1)
-
-
-@dataclass(frozen=True)
-class MinMax:
-    """x_n = 2 (x - low) / (high - low) - 1 (seed 001 §5.2), per feature."""
-
-    low: np.ndarray
-    high: np.ndarray
-
-    @staticmethod
-    def fit(x: np.ndarray) -> MinMax:
-        lo, hi = np.min(x, axis=0), np.max(x, axis=0)
-        flat = hi - lo <= 1e-12 * np.maximum(1.0, np.abs(hi))
-        return MinMax(np.where(flat, lo - 1.0, lo), np.where(flat, hi + 1.0, hi))
-
-    def transform(self, x: np.ndarray) -> np.ndarray:
-        return 2.0 * (x - self.low) / (self.high - self.low) - 1.0
-
-    def inverse(self, z: np.ndarray) -> np.ndarray:
-        return (z + 1.0) * 0.5 * (self.high - self.low) + self.low
-
-    @property
-    def mean(self) -> np.ndarray:
-        """As an output scale y = y_n · std + mean."""
-        return 0.5 * (self.high + self.low)
-
-    @property
-    def std(self) -> np.ndarray:
-        return 0.5 * (self.high - self.low)
 
 
 # --- free-motion predictors ---------------------------------------------------------------------------------------

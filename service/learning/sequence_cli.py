@@ -117,7 +117,7 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(code=1)
         sc = model.scaling
         est = SequenceEstimator(continuum_robot(), onnx, window=window, low=sc.x.low, high=sc.x.high,
-                                out_mean=sc.y.centre, out_std=sc.y.half_range)
+                                out_mean=sc.y.mean, out_std=sc.y.std)
         test_in = sim_inputs(test_rec)
         pred, _ = stream(est, test_in)
         scored = np.arange(window - 1, test_rec.n_samples)

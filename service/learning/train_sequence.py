@@ -6,7 +6,7 @@ The window of sample t is x[t - W + 1 .. t]; before a segment has W samples the 
 segment's first sample (what the runtime session outputs during warm-up, flagged there).
 
 Scaling (seed 004: "normalized by min-max scaling"): features to [-1, 1] by the training minimum and maximum
-(`MinMax`); targets likewise (stored as the manifest's output scale: mean = centre, std = half-range).
+(`service.estimators.scaling.MinMax`); targets likewise (stored as the manifest's output scale: mean, std).
 
 Training (seed 004 §Learning overview): Adam (lr 1e-3, betas 0.9/0.999), Huber loss (delta 1.0) on the scaled
 targets, batch 64, dropout 0.2 in the network; the epoch with the lowest validation RMSE of |F| is kept (the
@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from service.estimators.scaling import MinMax
 from service.learning.seq_nets import SeqNet, SeqNetConfig, build_seq_net, torch_predict
 
 #: Seed 004's 6 features: [q_x+, q_y+, F_Tx+, F_Tx-, F_Ty+, F_Ty-] = tendon_pos_1, tendon_pos_3, tendon_tension_1..4.
@@ -46,34 +47,6 @@ def select_features(channels: dict[str, np.ndarray | None], inputs: Sequence[tup
             raise KeyError(f"input channel {ch!r} missing")
         cols.append(np.asarray(arr, dtype=float)[:, col])
     return np.stack(cols, axis=1)
-
-
-@dataclass(frozen=True)
-class MinMax:
-    """x_scaled = 2 (x - low) / (high - low) - 1: the training range maps to [-1, 1]."""
-
-    low: np.ndarray
-    high: np.ndarray
-
-    @staticmethod
-    def fit(x: np.ndarray) -> MinMax:
-        lo, hi = np.min(x, axis=0), np.max(x, axis=0)
-        span = np.where(hi - lo > 0, hi - lo, 1.0)
-        return MinMax(lo.astype(float), (lo + span).astype(float))
-
-    def apply(self, x: np.ndarray) -> np.ndarray:
-        return 2.0 * (x - self.low) / (self.high - self.low) - 1.0
-
-    def invert(self, x: np.ndarray) -> np.ndarray:
-        return (x + 1.0) * 0.5 * (self.high - self.low) + self.low
-
-    @property
-    def centre(self) -> np.ndarray:
-        return 0.5 * (self.low + self.high)
-
-    @property
-    def half_range(self) -> np.ndarray:
-        return 0.5 * (self.high - self.low)
 
 
 @dataclass(frozen=True)
@@ -133,7 +106,7 @@ class Scaling:
     @staticmethod
     def fit(data: SeqData) -> Scaling:
         xs = MinMax.fit(data.x)
-        xn = xs.apply(data.x)
+        xn = xs.transform(data.x)
         same = data.start[1:] == data.start[:-1]
         inc = np.diff(xn, axis=0)[same]
         sd = np.std(inc, axis=0) if len(inc) else np.ones(xn.shape[1])
@@ -185,7 +158,7 @@ class SeqModel:
 
     def windows(self, data: SeqData, rows: np.ndarray | None = None) -> np.ndarray:
         """Scaled windows [M, W, F] float32 of `data`'s rows."""
-        xn = self.scaling.x.apply(data.x).astype(np.float32)
+        xn = self.scaling.x.transform(data.x).astype(np.float32)
         return xn[data.window_index(self.config.window, rows)]
 
     def predict(self, data: SeqData, rows: np.ndarray | None = None, batch: int = 2048) -> np.ndarray:
@@ -195,7 +168,7 @@ class SeqModel:
         for i in range(0, len(rows), batch):
             out.append(torch_predict(self.net, self.windows(data, rows[i:i + batch])))
         yn = np.concatenate(out) if out else np.zeros((0, self.config.n_outputs))
-        return self.scaling.y.invert(yn.astype(float))
+        return self.scaling.y.inverse(yn.astype(float))
 
 
 def rmse_norm(pred: np.ndarray, y: np.ndarray) -> float:
@@ -222,8 +195,8 @@ def train_seq_model(cfg: SeqNetConfig, train: SeqData, val: SeqData | None, tc: 
     net = build_seq_net(cfg, tc.seed)
     model = SeqModel(net, cfg, scaling)
     rng = np.random.default_rng(tc.seed)
-    xn = torch.from_numpy(scaling.x.apply(train.x).astype(np.float32))
-    yn = torch.from_numpy(scaling.y.apply(train.y).astype(np.float32))
+    xn = torch.from_numpy(scaling.x.transform(train.x).astype(np.float32))
+    yn = torch.from_numpy(scaling.y.transform(train.y).astype(np.float32))
     idx_all = torch.from_numpy(train.window_index(cfg.window))
     opt = torch.optim.Adam(net.parameters(), lr=tc.lr, betas=(0.9, 0.999))
     loss_fn = torch.nn.HuberLoss(delta=tc.huber_delta)
@@ -355,7 +328,7 @@ def write_sequence_bundle(directory: str | Path, *, model: SeqModel, onnx_model:
         directory, name=name, version=version, robot=robot, kind="sequence", provenance=provenance,
         output_frame="tip", features=feats,
         normaliser=Normaliser(kind="minmax", low=model.scaling.x.low.tolist(), high=model.scaling.x.high.tolist()),
-        output_scale=OutputScale(mean=model.scaling.y.centre.tolist(), std=model.scaling.y.half_range.tolist()),
+        output_scale=OutputScale(mean=model.scaling.y.mean.tolist(), std=model.scaling.y.std.tolist()),
         valid_ranges=valid_ranges, settings=st, benchmarks=benchmarks,
         networks=[NetworkSource("wrench", onnx_model)], readme=readme, overwrite=overwrite, verify=False)
     try:

@@ -37,7 +37,7 @@ def _estimator(trained):
     model, onnx = trained
     sc = model.scaling
     return SequenceEstimator(CONTINUUM_ROBOT, onnx, window=WINDOW, low=sc.x.low, high=sc.x.high,
-                             out_mean=sc.y.centre, out_std=sc.y.half_range)
+                             out_mean=sc.y.mean, out_std=sc.y.std)
 
 
 def _inputs(rec, rows=slice(None), q=None):
@@ -71,7 +71,7 @@ def test_runtime_matches_torch_on_the_same_windows(trained, recording):
     data = data_from_recordings([recording])
     torch_pred = model.predict(data)
     onnx_pred = _estimator(trained).estimate(_inputs(recording)).wrench[:, :2]
-    assert np.max(np.abs(onnx_pred - torch_pred)) < 1e-4 * np.max(model.scaling.y.half_range)
+    assert np.max(np.abs(onnx_pred - torch_pred)) < 1e-4 * np.max(model.scaling.y.std)
 
 
 def test_warm_up_is_flagged_and_padded_with_the_first_sample(trained, recording):

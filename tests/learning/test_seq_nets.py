@@ -106,7 +106,7 @@ def test_windows_never_cross_segments_and_pad_with_the_first_sample():
     sub = data.subset(np.array([0, 1, 2, 6, 7]))
     assert sub.start.tolist() == [0, 0, 0, 3, 3]
     mm = MinMax.fit(np.array([[0.0, 5.0], [2.0, 5.0]]))
-    assert np.allclose(mm.apply(np.array([[0.0, 5.0], [2.0, 5.0]])), [[-1, -1], [1, -1]])
+    assert np.allclose(mm.transform(np.array([[0.0, 5.0], [2.0, 5.0]])), [[-1, 0], [1, 0]])
 
 
 def test_training_reduces_the_error_on_a_path_dependent_toy():

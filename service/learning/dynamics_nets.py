@@ -27,6 +27,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from service.estimators.residual import onnx_session  # the serving session: the export check runs what serves
+
 ModelKind = Literal["joint-mlp", "single-mlp", "gru", "cnn-gru"]
 SEQUENCE_KINDS = ("gru", "cnn-gru")
 ONNX_OPSET = 17
@@ -169,15 +171,18 @@ def example_input(cfg: DynamicsNetConfig, batch: int = 2) -> torch.Tensor:
     return torch.zeros(shape, dtype=torch.float32)
 
 
-def export_onnx(model: nn.Module, cfg: DynamicsNetConfig) -> bytes:
-    """ONNX bytes of `model` (eval mode, float32), input `x` [batch, (W,) d] -> output `y` [batch, n]."""
+def export_traced(model: nn.Module, example: torch.Tensor) -> bytes:
+    """ONNX bytes of `model` (eval mode, float32, TorchScript exporter): input `x` -> output `y`, dynamic batch axis.
+
+    `example` must have a batch of 2 or more: with 1 the exporter may fix the batch size at 1.
+    """
     was_training = model.training
     model.eval()
     buf = io.BytesIO()
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            torch.onnx.export(model, (example_input(cfg),), buf, input_names=["x"], output_names=["y"],
+            torch.onnx.export(model, (example,), buf, input_names=["x"], output_names=["y"],
                               dynamic_axes={"x": {0: "batch"}, "y": {0: "batch"}}, opset_version=ONNX_OPSET,
                               dynamo=False)
     finally:
@@ -185,14 +190,9 @@ def export_onnx(model: nn.Module, cfg: DynamicsNetConfig) -> bytes:
     return buf.getvalue()
 
 
-def onnx_session(onnx_bytes: bytes, threads: int = 1) -> Any:
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    opts.log_severity_level = 3
-    return ort.InferenceSession(onnx_bytes, sess_options=opts, providers=["CPUExecutionProvider"])
+def export_onnx(model: nn.Module, cfg: DynamicsNetConfig) -> bytes:
+    """ONNX bytes of `model` (eval mode, float32), input `x` [batch, (W,) d] -> output `y` [batch, n]."""
+    return export_traced(model, example_input(cfg))
 
 
 def onnx_matches_torch(model: nn.Module, onnx_bytes: bytes, x: np.ndarray) -> float:

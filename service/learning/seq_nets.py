@@ -29,8 +29,6 @@ prediction (one window) for the layer types used here.
 
 from __future__ import annotations
 
-import io
-import warnings
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
 from typing import Any
@@ -39,9 +37,11 @@ import numpy as np
 import torch
 from torch import nn
 
+from service.estimators.residual import onnx_session  # the serving session: the export check runs what serves
+from service.learning.dynamics_nets import export_traced
+
 KINDS = ("mlp", "mlp-window", "srn", "lstm", "gru", "tcn")
 RECURRENT = ("srn", "lstm", "gru")
-ONNX_OPSET = 17
 #: Largest |ONNX - torch| accepted (float32 rounding through 50 recurrent steps stays far below this).
 MAX_ABS_DIFF = 1e-4
 #: Seed 004's decoupling of its 6 features [q_x, q_y, T_x+, T_x-, T_y+, T_y-] into x and y sub-estimators.
@@ -236,28 +236,7 @@ def example_input(cfg: SeqNetConfig, batch: int = 2) -> torch.Tensor:
 
 def export_onnx(model: SeqNet) -> bytes:
     """ONNX bytes of `model` (eval mode, float32): input `x` [batch, W, F] -> output `y` [batch, n_out]."""
-    was_training = model.training
-    model.eval()
-    buf = io.BytesIO()
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            torch.onnx.export(model, (example_input(model.config),), buf, input_names=["x"], output_names=["y"],
-                              dynamic_axes={"x": {0: "batch"}, "y": {0: "batch"}}, opset_version=ONNX_OPSET,
-                              dynamo=False)
-    finally:
-        model.train(was_training)
-    return buf.getvalue()
-
-
-def onnx_session(onnx_bytes: bytes, threads: int = 1) -> Any:
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    opts.log_severity_level = 3
-    return ort.InferenceSession(onnx_bytes, sess_options=opts, providers=["CPUExecutionProvider"])
+    return export_traced(model, example_input(model.config))
 
 
 def torch_predict(model: SeqNet, x: np.ndarray, batch: int = 1024) -> np.ndarray:

@@ -398,7 +398,7 @@ def _check_networks(bundle_dir: Path, manifest: Manifest) -> list[Check]:
     if not manifest.networks:
         return []
     try:
-        import onnxruntime as ort
+        from service.estimators.onnx import make_session
     except ModuleNotFoundError:
         return [Check("networks", False, "onnxruntime is not installed: pip install 'wrench[serve]'")]
     checks = []
@@ -408,12 +408,8 @@ def _check_networks(bundle_dir: Path, manifest: Manifest) -> list[Check]:
         if rel is None or not (bundle_dir / rel).is_file():
             checks.append(Check(label, False, f"{net.file} missing"))
             continue
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = 1
-        opts.inter_op_num_threads = 1
-        opts.log_severity_level = 3
         try:
-            sess = ort.InferenceSession(str(bundle_dir / rel), sess_options=opts, providers=["CPUExecutionProvider"])
+            sess = make_session(bundle_dir / rel)
         except Exception as exc:  # onnxruntime raises its own exception types for malformed graphs
             checks.append(Check(label, False, f"{net.file} is not a loadable ONNX model: {str(exc)[:200]}"))
             continue

@@ -49,6 +49,7 @@ from service.estimators.base import (
 from service.estimators.identified import IdentifiedModel
 from service.estimators.jacobian import WEAK_DIRECTION_RATIO, observability
 from service.estimators.kalman import JointKalman, KalmanParams
+from service.estimators.onnx import make_session
 from service.estimators.scaling import MinMax
 from service.robots.robot import Robot
 
@@ -306,20 +307,6 @@ class ResidualSession(EstimatorSession):
 
 # --- bundles ----------------------------------------------------------------------------------------------------------
 
-def onnx_session(model: str | Path | bytes, threads: int = 1) -> Any:
-    """An ONNX Runtime CPU session: `threads` intra-op threads, sequential execution, full graph optimisation."""
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    opts.log_severity_level = 3
-    src = model if isinstance(model, bytes) else str(model)
-    return ort.InferenceSession(src, sess_options=opts, providers=["CPUExecutionProvider"])
-
-
 def from_manifest(robot: Robot, manifest: Any, bundle_dir: Any) -> ResidualEstimator:
     """A residual estimator from a `residual` bundle.
 
@@ -361,7 +348,7 @@ def from_manifest(robot: Robot, manifest: Any, bundle_dir: Any) -> ResidualEstim
     if out_mean.shape != (robot.dof,):
         raise ResidualBundleError(f"output_scale has {out_mean.size} values, {robot.id} has {robot.dof} joints")
     net = nets[0]
-    sess = onnx_session(bundle_dir / net.file)
+    sess = make_session(bundle_dir / net.file)
     window = int(st.get("window", 0)) if model in ("gru", "cnn-gru") else 0
     pred = NetworkPredictor(sess, channels, norm, out_mean, out_std, window, net.input_name, net.output_name,
                             kind=model)

@@ -45,6 +45,7 @@ from service.estimators.base import (
     MissingInput,
     WrenchEstimate,
 )
+from service.estimators.onnx import make_session
 
 #: Seed 004's 6 features as (input channel, column) pairs.
 SEED004_INPUTS: tuple[tuple[str, int], ...] = (("tendon_pos", 0), ("tendon_pos", 2), ("tendon_tension", 0),
@@ -128,18 +129,6 @@ class SequenceBundleError(WrenchError):
 
     def __init__(self, problem: str):
         super().__init__(f"sequence bundle: {problem}")
-
-
-def make_session(model: str | Path | bytes, threads: int = 1) -> ort.InferenceSession:
-    """An ONNX Runtime CPU session: `threads` intra-op threads, sequential execution, full graph optimisation."""
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    opts.log_severity_level = 3
-    src = model if isinstance(model, bytes) else str(model)
-    return ort.InferenceSession(src, sess_options=opts, providers=["CPUExecutionProvider"])
 
 
 class SequenceEstimator(Estimator):

@@ -32,6 +32,7 @@ from service.estimators.gravity import (
     point_mass_torque,
 )
 from service.estimators.jacobian import JacobianSolver, all_finite, single_sample
+from service.estimators.onnx import make_session
 from service.estimators.uncertainty import ConformalIntervals
 from service.physics.core import STANDARD_GRAVITY, Physics, as_joint_batch, as_vector_batch
 from service.physics.features import static_feature_spec
@@ -55,17 +56,6 @@ class BundleMismatch(WrenchError):
 
     def __init__(self, problem: str):
         super().__init__(f"static-dnn bundle: {problem}")
-
-
-def make_session(model: str | Path | bytes, threads: int = 1) -> ort.InferenceSession:
-    """An ONNX Runtime CPU session with `threads` intra-op threads, sequential execution, full optimisation."""
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    src = model if isinstance(model, bytes) else str(model)
-    return ort.InferenceSession(src, sess_options=opts, providers=["CPUExecutionProvider"])
 
 
 def _singular(err: Any, flag: Any) -> None:

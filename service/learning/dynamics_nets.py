@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from service.estimators.residual import onnx_session  # the serving session: the export check runs what serves
+from service.estimators.onnx import make_session  # the serving session: the export check runs what serves
 
 ModelKind = Literal["joint-mlp", "single-mlp", "gru", "cnn-gru"]
 SEQUENCE_KINDS = ("gru", "cnn-gru")
@@ -197,7 +197,7 @@ def export_onnx(model: nn.Module, cfg: DynamicsNetConfig) -> bytes:
 
 def onnx_matches_torch(model: nn.Module, onnx_bytes: bytes, x: np.ndarray) -> float:
     """Largest |ONNX - torch| over the batch x (float32; eval mode): what the export check compares."""
-    sess = onnx_session(onnx_bytes)
+    sess = make_session(onnx_bytes)
     xx = np.ascontiguousarray(x, dtype=np.float32)
     y_onnx = sess.run(["y"], {"x": xx})[0]
     was_training = model.training

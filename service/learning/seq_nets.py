@@ -37,7 +37,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from service.estimators.residual import onnx_session  # the serving session: the export check runs what serves
+from service.estimators.onnx import make_session  # the serving session: the export check runs what serves
 from service.learning.dynamics_nets import export_traced
 
 KINDS = ("mlp", "mlp-window", "srn", "lstm", "gru", "tcn")
@@ -253,7 +253,7 @@ def torch_predict(model: SeqNet, x: np.ndarray, batch: int = 1024) -> np.ndarray
 
 def onnx_matches_torch(model: SeqNet, onnx_bytes: bytes, x: np.ndarray) -> float:
     """Largest |ONNX - torch| over the windows x [B, W, F] run as one ONNX batch (float32, eval mode)."""
-    sess = onnx_session(onnx_bytes)
+    sess = make_session(onnx_bytes)
     xx = np.ascontiguousarray(x, dtype=np.float32)
     y_onnx = sess.run(["y"], {"x": xx})[0]
     return float(np.max(np.abs(y_onnx - torch_predict(model, xx))))

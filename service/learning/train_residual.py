@@ -35,6 +35,7 @@ from torch import nn
 
 from service.estimators.identified import IdentifiedModel, causal_acceleration
 from service.estimators.kalman import KalmanFit, KalmanParams, episode_slices, fit_kalman
+from service.estimators.onnx import make_session
 from service.estimators.residual import (
     IdentifiedPredictor,
     MinMax,
@@ -42,7 +43,6 @@ from service.estimators.residual import (
     ResidualEstimator,
     build_features,
     feature_names,
-    onnx_session,
 )
 from service.learning.dynamics_nets import (
     DynamicsNetConfig,
@@ -237,7 +237,7 @@ class FreeMotionNet:
 
     def predictor(self) -> NetworkPredictor:
         window = self.net_cfg.window if self.net_cfg.sequence else 0
-        return NetworkPredictor(onnx_session(self.onnx), self.channels, self.x_norm, self.y_norm.mean,
+        return NetworkPredictor(make_session(self.onnx), self.channels, self.x_norm, self.y_norm.mean,
                                 self.y_norm.std, window, kind=self.kind)
 
 

@@ -7,6 +7,7 @@ from service.estimators.base import FLAG_NEAR_SINGULAR, FLAG_WARMING_UP, JointIn
 from service.estimators.identified import IdentifiedModel, causal_acceleration, payload_parameters
 from service.estimators.jacobian import observability
 from service.estimators.kalman import KalmanParams
+from service.estimators.onnx import make_session
 from service.estimators.residual import (
     IdentifiedPredictor,
     MinMax,
@@ -14,7 +15,6 @@ from service.estimators.residual import (
     ResidualEstimator,
     condition_number,
     damped_wrench,
-    onnx_session,
 )
 from service.physics.core import Physics
 from service.robots import get_robot
@@ -155,7 +155,7 @@ def test_network_residual_streaming_equals_batch_exactly(heavy, kind):
     cur = rng.normal(0, 2.0, q.shape)
     x_lo = np.concatenate([heavy.lower, -0.2 * np.ones(6), [0.0]])
     x_hi = np.concatenate([heavy.upper, 0.2 * np.ones(6), [500.0]])
-    pred = NetworkPredictor(onnx_session(onnx), ["q", "qd", "load_mass"], MinMax(x_lo, x_hi), np.zeros(6),
+    pred = NetworkPredictor(make_session(onnx), ["q", "qd", "load_mass"], MinMax(x_lo, x_hi), np.zeros(6),
                             np.full(6, 3.0), window)
     kal = KalmanParams(np.full(6, 10.0), np.full(6, 100.0), np.full(6, 20.0), np.ones(6), np.full(6, 1e3),
                        np.full(6, 1e3))

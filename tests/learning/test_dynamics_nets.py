@@ -6,13 +6,13 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("onnxruntime")
 
+from service.estimators.onnx import make_session  # noqa: E402
 from service.learning.dynamics_nets import (  # noqa: E402
     DynamicsNetConfig,
     JointMLPs,
     build_dynamics_net,
     export_onnx,
     onnx_matches_torch,
-    onnx_session,
 )
 
 KINDS = ("joint-mlp", "single-mlp", "gru", "cnn-gru")
@@ -28,7 +28,7 @@ def test_onnx_export_matches_torch_for_batch_sizes_1_and_3(kind):
     cfg = _cfg(kind)
     model = build_dynamics_net(cfg).eval()
     onnx = export_onnx(model, cfg)
-    sess = onnx_session(onnx)
+    sess = make_session(onnx)
     assert not isinstance(sess.get_inputs()[0].shape[0], int)  # dynamic batch axis
     rng = np.random.default_rng(1)
     for batch in (1, 3):
@@ -42,7 +42,7 @@ def test_onnx_export_matches_torch_for_batch_sizes_1_and_3(kind):
 def test_recurrent_export_is_not_fixed_to_its_example_batch():
     cfg = _cfg("gru")
     model = build_dynamics_net(cfg)
-    sess = onnx_session(export_onnx(model, cfg))
+    sess = make_session(export_onnx(model, cfg))
     for batch in (1, 2, 5):
         assert sess.run(["y"], {"x": np.zeros((batch, 16, 13), np.float32)})[0].shape == (batch, 6)
 

@@ -5,6 +5,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from service.estimators.onnx import make_session  # noqa: E402
 from service.learning.seq_nets import (  # noqa: E402
     KINDS,
     MAX_ABS_DIFF,
@@ -17,7 +18,6 @@ from service.learning.seq_nets import (  # noqa: E402
     export_onnx,
     linear_flops,
     onnx_matches_torch,
-    onnx_session,
     recurrent_flops,
 )
 from service.learning.train_sequence import MinMax, SeqData, TrainConfig, train_seq_model  # noqa: E402
@@ -41,7 +41,7 @@ def test_onnx_matches_torch_at_batch_1_and_3(cfg):
     x = np.random.default_rng(1).uniform(-1, 1, (3, cfg.window, cfg.n_features)).astype(np.float32)
     assert onnx_matches_torch(net, onnx, x[:1]) < MAX_ABS_DIFF
     assert onnx_matches_torch(net, onnx, x) < MAX_ABS_DIFF
-    sess = onnx_session(onnx)
+    sess = make_session(onnx)
     shape = sess.get_inputs()[0].shape
     assert not isinstance(shape[0], int) and shape[1:] == [cfg.window, cfg.n_features]  # dynamic batch only
     # The FLOP count from the configuration equals the one from the layers actually run.

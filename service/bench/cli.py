@@ -58,26 +58,11 @@ def static(
         write_json(results, json_out)
         console.print(f"json: {json_out}")
     if record:
-        import sys
-
+        from service.bench.results import write_results_section
         from service.bench.static import results_markdown
 
-        write_results_section("static", "Static wrench estimation (seed 000)", "wrench " + " ".join(sys.argv[1:]),
-                              results_markdown(results))
+        write_results_section("static", "Static wrench estimation (seed 000)", results_markdown(results))
         console.print("recorded in benchmarks/RESULTS.md")
-
-
-def write_results_section(key: str, title: str, command: str, body: str) -> None:
-    """Write a section of benchmarks/RESULTS.md (the logic lives in benchmarks/results.py, outside the package)."""
-    import importlib.util
-
-    path = Path(__file__).resolve().parent.parent.parent / "benchmarks" / "results.py"
-    spec = importlib.util.spec_from_file_location("wrench_bench_results", path)
-    if spec is None or spec.loader is None:
-        raise FileNotFoundError(f"{path} not found: --record works from a source checkout")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    mod.write_section(key, title, command, body)
 
 
 def _default_nn_bundles() -> list[str]:

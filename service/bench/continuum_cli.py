@@ -7,21 +7,7 @@ from typing import Annotated
 
 import typer
 
-
-def write_results_section(key: str, title: str, body: str) -> None:
-    """benchmarks/results.py `write_section` (loaded by path: it lives outside the package)."""
-    import importlib.util
-    import shlex
-    import sys
-
-    path = Path(__file__).resolve().parent.parent.parent / "benchmarks" / "results.py"
-    spec = importlib.util.spec_from_file_location("wrench_benchmark_results", path)
-    if spec is None or spec.loader is None:
-        raise FileNotFoundError(path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    command = "wrench " + shlex.join(sys.argv[1:])  # as typed: `wrench bench continuum ...`
-    mod.write_section(key, title, command, body)
+from service.bench.results import write_results_section
 
 
 def register(app: typer.Typer) -> None:

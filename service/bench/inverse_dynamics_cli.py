@@ -27,8 +27,8 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.markdown import Markdown
 
-        from service.bench.heavy_cli import write_results_section
         from service.bench.inverse_dynamics import DATASETS, IDBenchConfig, render_markdown, run_inverse_dynamics_bench
+        from service.bench.results import write_results_section
 
         console = Console()
         names = dataset or list(DATASETS)

@@ -25,8 +25,8 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.markdown import Markdown
 
-        from service.bench.heavy_cli import write_results_section
         from service.bench.psm import PSMBenchConfig, render_markdown, run_psm_bench, write_json
+        from service.bench.results import write_results_section
 
         console = Console()
         cfg = PSMBenchConfig(quick=quick, effects=effects, epochs=epochs, sequence=sequence, seed=seed,

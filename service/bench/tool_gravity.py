@@ -23,9 +23,7 @@ cross-validation over poses on the 100 (`real_data_bench`). Plots like seed 003 
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -709,16 +707,10 @@ def render_markdown(res: dict[str, Any]) -> str:
 
 
 def write_results_section(res: dict[str, Any], command: str) -> None:
-    """Write this benchmark's section of benchmarks/RESULTS.md (benchmarks/results.py's write_section)."""
-    root = Path(__file__).resolve().parent.parent.parent
-    path = root / "benchmarks" / "results.py"
-    spec = importlib.util.spec_from_file_location("_wrench_benchmarks_results", path)
-    if spec is None or spec.loader is None:
-        raise FileNotFoundError(f"{path} not found: cannot write benchmarks/RESULTS.md")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("_wrench_benchmarks_results", mod)
-    spec.loader.exec_module(mod)
-    mod.write_section(RESULTS_KEY, RESULTS_TITLE, command, render_markdown(res))
+    """Write this benchmark's section of benchmarks/RESULTS.md."""
+    from service.bench.results import write_results_section as write
+
+    write(RESULTS_KEY, RESULTS_TITLE, render_markdown(res), command)
 
 
 __all__ = ["ToolBenchConfig", "run_tool_bench", "real_data_bench", "regression_metrics", "render_markdown",

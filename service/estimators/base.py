@@ -26,7 +26,9 @@ WRENCH_AXES = ("f_x", "f_y", "f_z", "m_x", "m_y", "m_z")
 FLAG_NEAR_SINGULAR = 1  # J^T has a singular value below the observability threshold
 FLAG_OUT_OF_RANGE = 2  # an input lies outside the range seen in training
 FLAG_WARMING_UP = 4  # a windowed/filtered estimator has not yet seen enough samples
-FLAG_NAMES = {FLAG_NEAR_SINGULAR: "near_singular", FLAG_OUT_OF_RANGE: "out_of_range", FLAG_WARMING_UP: "warming_up"}
+FLAG_DYNAMICS_IGNORED = 8  # a static estimator answers while the robot moves (see WrenchEstimate.dynamics_ignored)
+FLAG_NAMES = {FLAG_NEAR_SINGULAR: "near_singular", FLAG_OUT_OF_RANGE: "out_of_range", FLAG_WARMING_UP: "warming_up",
+              FLAG_DYNAMICS_IGNORED: "dynamics_ignored"}
 
 
 class MissingInput(WrenchError):
@@ -153,6 +155,10 @@ class WrenchEstimate:
     weak_directions [N, 6, 6]: unit wrench directions (columns, in `frame` axes) ordered like singular_values,
     so columns whose singular value is small are the wrench directions the pose cannot observe.
     tau_ext [N, n]: the external joint torque the estimate rests on, N·m (where the estimator has one).
+    dynamics_ignored [N]: for a static estimator, |M(q) qdd + C(q, qd) qd| (N·m, nominal model, 2-norm over the
+    joints): the inertial joint torque it treats as contact; None where the estimator models the dynamics.
+    out_of_range [N, C] bool with input_channels (C names such as "q_3", "tau_7"): which input channels lie
+    outside the model's training envelope, per sample; None for models without an envelope.
     """
 
     wrench: np.ndarray
@@ -162,6 +168,9 @@ class WrenchEstimate:
     singular_values: np.ndarray | None = None
     weak_directions: np.ndarray | None = None
     tau_ext: np.ndarray | None = None
+    dynamics_ignored: np.ndarray | None = None
+    out_of_range: np.ndarray | None = None
+    input_channels: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.flags.shape[0] != self.wrench.shape[0]:
@@ -181,7 +190,8 @@ class WrenchEstimate:
         """
         est = object.__new__(WrenchEstimate)
         est.__dict__.update(wrench=wrench, frame=frame, sigma=sigma, flags=flags, singular_values=singular_values,
-                            weak_directions=weak_directions, tau_ext=tau_ext)
+                            weak_directions=weak_directions, tau_ext=tau_ext, dynamics_ignored=None,
+                            out_of_range=None, input_channels=())
         return est
 
     def flag_names(self, i: int) -> list[str]:
@@ -200,6 +210,8 @@ class WrenchEstimate:
             wrench=np.concatenate([p.wrench for p in parts]), frame=parts[0].frame, sigma=cat("sigma"),
             flags=np.concatenate([p.flags for p in parts]), singular_values=cat("singular_values"),
             weak_directions=cat("weak_directions"), tau_ext=cat("tau_ext"),
+            dynamics_ignored=cat("dynamics_ignored"), out_of_range=cat("out_of_range"),
+            input_channels=parts[0].input_channels,
         )
 
 

@@ -30,6 +30,7 @@ from pydantic import ValidationError
 
 from service.bundles.manifest import MANIFEST, Manifest, sha256_file
 from service.errors import WrenchError
+from service.estimators.contact import ContactSpec, ContactStage
 
 if TYPE_CHECKING:
     from service.estimators.base import Estimator, EstimatorSession, JointInputs, WrenchEstimate
@@ -117,6 +118,15 @@ class LoadedBundle:
         return self.manifest.robot.id
 
     @property
+    def contact(self) -> ContactStage | None:
+        """The contact-model stage of this bundle (None for a model without joints, e.g. a continuum robot)."""
+        stage = self.__dict__.get("_contact", False)
+        if stage is False:
+            stage = _contact_stage(self.manifest, self.robot)
+            object.__setattr__(self, "_contact", stage)
+        return stage  # type: ignore[return-value]
+
+    @property
     def kind(self) -> str:
         return self.manifest.kind
 
@@ -124,6 +134,16 @@ class LoadedBundle:
         m = self.manifest
         return {"robot": m.robot.id, "version": m.version, "name": m.name, "kind": m.kind,
                 "output_frame": m.output_frame, "manifest_sha256": self.sha256, "created": m.provenance.created}
+
+
+def _contact_stage(manifest: Manifest, robot: Any) -> ContactStage | None:
+    if not hasattr(robot, "model") or getattr(robot, "dof", 0) < 1 or manifest.output_frame not in ("flange", "tool"):
+        return None
+    c = manifest.contact
+    if c is None:
+        return ContactStage(robot)
+    spec = ContactSpec(model=c.model, point=c.point, offset_m=c.offset_m, axes=c.axes)
+    return ContactStage(robot, spec, max_noise_gain=c.max_noise_gain, damping_m=c.damping_m)
 
 
 class _LockedSession:
@@ -279,6 +299,13 @@ def _check_robot(bundle_dir: Path, manifest: Manifest, robot: Robot | None) -> t
     from service.robots import get_robot, list_robot_ids
 
     ref = manifest.robot
+    if robot is None and ref.description_files:  # the bundle carries its robot (service/bundles/embedded.py)
+        from service.bundles.embedded import robot_from_bundle
+
+        try:
+            robot = robot_from_bundle(bundle_dir, manifest)
+        except WrenchError as exc:
+            return [Check("robot", False, f"embedded robot description: {exc}")], None
     if robot is None:
         from service.estimators.sequence import tendon_robot
 
@@ -286,7 +313,9 @@ def _check_robot(bundle_dir: Path, manifest: Manifest, robot: Robot | None) -> t
     if robot is None:
         if ref.id not in list_robot_ids():
             return [Check("robot", False, f"robot {ref.id!r} is not a shipped robot ({', '.join(list_robot_ids())});"
-                                          " load a bundle for your own robot with load_bundle(dir, robot=...)")], None
+                                          " a bundle for your own robot embeds its description (wrench bundle "
+                                          "create --robot arm.urdf), or load it with load_bundle(dir, robot=...)")
+                    ], None
         robot = get_robot(ref.id)
     elif robot.id != ref.id:
         return [Check("robot", False, f"bundle is for robot {ref.id!r}, loaded for {robot.id!r}")], None
@@ -558,8 +587,9 @@ def _run_checks(bundle_dir: Path, robot: Robot | None, stop: bool,
 def load_bundle(bundle_dir: str | Path, robot: Robot | None = None) -> LoadedBundle:
     """Verify the bundle at `bundle_dir` and build its estimator; raise `BundleVerificationError` on any problem.
 
-    `robot` overrides the robot lookup (a user's own robot description); by default the manifest's robot id must
-    be a shipped robot.
+    `robot` overrides the robot lookup (a user's own robot description); by default the robot is built from the
+    description the bundle embeds (`manifest.robot.description_files`), else the manifest's robot id must be a
+    shipped robot.
     """
     path = Path(bundle_dir)
     result = _run_checks(path, robot, stop=True, on_check=lambda c: None)

@@ -26,6 +26,10 @@ class RobotRef(_Strict):
     id: str
     description_sha256: str = Field(description="Robot.fingerprint() of the description trained for")
     joint_names: list[str]
+    description_files: list[str] = Field(
+        default_factory=list, description="the robot's own description embedded in the bundle (listed under files "
+                                          "with their sha256): the description YAML first, then the URDF it names; "
+                                          "empty for a shipped robot")
 
 
 class FeatureSpecModel(_Strict):
@@ -93,6 +97,17 @@ class IntervalsSpec(_Strict):
     rho_ref: list[float]
 
 
+class ContactSpecModel(_Strict):
+    """The bundle's default contact model (service.estimators.contact); requests and session hellos may override it."""
+
+    model: Literal["wrench", "force", "force_on_link", "joint_torque"] = "wrench"
+    point: str = Field("flange", description="flange or tool (wrench, force), or a link name (force_on_link)")
+    offset_m: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="contact point in the point frame, m")
+    axes: Literal["flange", "tool", "base", "world"] = "flange"
+    max_noise_gain: float = Field(50.0, gt=0, description="N per N·m above which a direction counts as near-singular")
+    damping_m: float = Field(0.0, ge=0, description="damping (m) of near-singular directions only; 0: none")
+
+
 class Provenance(_Strict):
     data: list[str] = Field(description="recordings or scenario commands the model was trained on")
     seed: int
@@ -109,6 +124,8 @@ class Manifest(_Strict):
     robot: RobotRef
     kind: EstimatorKind
     output_frame: Literal["flange", "tool", "sensor", "tip"] = "flange"
+    contact: ContactSpecModel | None = Field(None, description="default contact model; none: the robot's default "
+                                                                "(a wrench with 6 joints or more, else a tool force)")
     features: FeatureSpecModel | None = None
     normaliser: Normaliser | None = None
     output_scale: OutputScale | None = None

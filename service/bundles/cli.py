@@ -205,3 +205,54 @@ def rollback(
         _console().print(f"[red]error:[/red] {exc}")
         raise typer.Exit(code=2) from None
     _console().print(f"{robot}: back to {info.version} ({info.kind}) in {reg.root}")
+
+
+@app.command()
+def create(
+    robot: Annotated[Path, typer.Option("--robot", help="the robot: a URDF with its sidecar .yaml beside it, or a "
+                                                        "description .yaml")],
+    kind: Annotated[str, typer.Option("--kind", help="pfem, dls or identified (fitted to --from)")],
+    registry: Annotated[Path | None, typer.Option("--registry", help="registry directory to write into "
+                                                                     "(<robot id>/<version>/)")] = None,
+    recording: Annotated[Path | None, typer.Option("--from", help="recording (.parquet/.csv) to fit to; needed "
+                                                                  "by identified")] = None,
+    version: Annotated[str | None, typer.Option("--version", help="version name (default: <kind>-<n>, the next "
+                                                                  "free n)")] = None,
+    damping: Annotated[float | None, typer.Option("--damping", help="DLS lambda (default 0.05); identified: the "
+                                                                    "mapping's damping (default 0)")] = None,
+    free_force: Annotated[float, typer.Option("--free-force", help="identified: rows whose recorded |f| is at "
+                                                                   "most this (N) count as free motion")] = 0.0,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="replace an existing version")] = False,
+) -> None:
+    """Make a self-contained bundle for your own robot (its description embedded) in a registry."""
+    import shlex
+    import sys
+
+    from service.bundles.create import KINDS, create_bundle
+    from service.errors import WrenchError
+
+    def bad(message: str) -> None:
+        typer.echo(f"error: {message}", err=True)
+        raise typer.Exit(code=2)
+
+    if kind not in KINDS:
+        bad(f"--kind must be one of {', '.join(KINDS)}, got {kind!r}")
+    if registry is None:
+        bad("--registry DIR is required: the registry directory to write the bundle into")
+    if kind == "identified" and recording is None:
+        bad("--kind identified fits its model to a recording: pass --from REC (.parquet or .csv)")
+    if recording is not None and not recording.is_file():
+        bad(f"--from {recording}: no such file")
+    if not robot.is_file():
+        bad(f"--robot {robot}: no such file (give the URDF, with its sidecar .yaml beside it)")
+    if damping is not None and damping < 0:
+        bad("--damping must be >= 0")
+    assert registry is not None
+    try:
+        registry.mkdir(parents=True, exist_ok=True)
+        made = create_bundle(robot, kind, registry, version=version, recording=recording, damping=damping,
+                             free_force_n=free_force, overwrite=overwrite,
+                             command=shlex.join(["wrench", *sys.argv[1:]]))
+    except WrenchError as exc:
+        bad(str(exc))
+    typer.echo(f"wrote {made.path}: robot {made.robot_id}, version {made.version}, {made.summary}")

@@ -169,6 +169,7 @@ def write_bundle(
     benchmarks: Mapping[str, Any] | None = None,
     networks: Sequence[NetworkSource] = (),
     files: Sequence[FileSource] = (),
+    robot_description: Sequence[str] = (),
     readme: str | None = None,
     overwrite: bool = False,
     verify: bool = True,
@@ -179,7 +180,9 @@ def write_bundle(
     `gravity` and `intervals` also accept the runtime objects (`GravityModel`, `ConformalIntervals`). With
     `verify` (default) every `load_bundle` check must pass, including building the estimator, or nothing is
     written and `BundleVerificationError` lists the failed checks (a `Robot` that is not shipped is verified
-    against itself; a shipped one against the installed description).
+    against itself; a shipped one against the installed description). `robot_description` names the entries of
+    `files` that hold the robot's own description (the YAML first, then the URDF it names): the bundle then
+    carries its robot, and is verified by building the robot from those copies.
     """
     from service.robots import get_robot, list_robot_ids
 
@@ -219,7 +222,8 @@ def write_bundle(
         prov = provenance if isinstance(provenance, Provenance) else Provenance.model_validate(dict(provenance))
         manifest = Manifest(
             name=name, version=version,
-            robot=RobotRef(id=rob.id, description_sha256=rob.fingerprint(), joint_names=list(rob.joint_names)),
+            robot=RobotRef(id=rob.id, description_sha256=rob.fingerprint(), joint_names=list(rob.joint_names),
+                           description_files=list(robot_description)),
             kind=kind,  # type: ignore[arg-type]
             output_frame=output_frame,  # type: ignore[arg-type]
             features=_as_model(features, FeatureSpecModel), normaliser=_as_model(normaliser, Normaliser),
@@ -233,7 +237,7 @@ def write_bundle(
         if readme is not None:
             (tmp / "README.md").write_text(readme, encoding="utf-8")
         if verify:
-            own = rob if rob.id not in list_robot_ids() else None
+            own = rob if rob.id not in list_robot_ids() and not robot_description else None
             failed = [c for c in verify_bundle(tmp, robot=own) if not c.ok]
             if failed:
                 raise BundleVerificationError(target, "not written, verification failed: " +

@@ -43,18 +43,6 @@ def robots(as_json: Annotated[bool, typer.Option("--json", help="machine-readabl
     console.print(table)
 
 
-@app.command()
-def robot(robot_id: Annotated[str, typer.Argument(help="robot id or description path")]) -> None:
-    """Show one robot (shipped id, URDF with sidecar YAML, or DH YAML) as JSON."""
-    from service.robots import get_robot
-
-    try:
-        r = get_robot(robot_id)
-    except WrenchError as exc:
-        _fail(exc)
-    typer.echo(json.dumps(r.summary() | {"fingerprint": r.fingerprint()}, indent=2))
-
-
 @import_app.command("bag")
 def import_bag_cmd(
     path: Annotated[Path, typer.Argument(help="ROS 1 .bag file or ROS 2 bag directory (sqlite3 or MCAP)")],
@@ -79,6 +67,35 @@ def import_bag_cmd(
     except WrenchError as exc:
         _fail(exc)
     console.print(f"wrote {out}: {rec.n_samples} samples, {rec.dof} joints")
+
+
+@import_app.command("table")
+def import_table_cmd(
+    map_path: Annotated[Path, typer.Argument(metavar="MAP.yaml", help="column map (see docs/recordings.md)")],
+    robot_id: Annotated[str, typer.Option("--robot", help="robot id or description path")],
+    out: Annotated[Path, typer.Option("--out", help="recording to write (.parquet or .csv)")],
+    data_dir: Annotated[Path | None, typer.Option("--data-dir", help="folder that ${DATA} in the map's paths "
+                                                                     "names")] = None,
+) -> None:
+    """Import whitespace/CSV/Parquet tables (one or several files, joined) as a recording, by a column map."""
+    from service.importers.table import load_map, table_recording
+
+    if out.suffix.lower() not in (".parquet", ".pq", ".csv"):
+        console.print(f"[red]error:[/red] --out {out}: use a .parquet or .csv file name")
+        raise typer.Exit(code=2)
+    if data_dir is not None and not data_dir.is_dir():
+        console.print(f"[red]error:[/red] --data-dir {data_dir} is not a directory")
+        raise typer.Exit(code=2)
+    try:
+        rec, episodes = table_recording(load_map(map_path), map_path, robot_id, out, data_dir=data_dir)
+    except WrenchError as exc:
+        _fail(exc)
+    for episode in episodes:
+        lost = [loss.describe() for loss in episode.losses if loss.lost]
+        if lost:
+            console.print(f"{episode.name}: join kept {episode.n_rows} rows; " + "; ".join(lost))
+    console.print(f"wrote {out}: {rec.n_samples} samples, {rec.dof} joints, {len(episodes)} episode(s)"
+                  + (f", wrench given in {rec.wrench_source_frame} axes" if rec.wrench is not None else ""))
 
 
 @app.command()
@@ -144,10 +161,13 @@ def _register_subcommands() -> None:
     import importlib
 
     groups = [
+        ("service.robots.cli", "app", "robot"),  # wrench robot show|init (and `wrench robot ID`)
         ("service.bundles.cli", "app", "bundle"),  # wrench bundle inspect|verify
         ("service.learning.cli", "app", "train"),  # wrench train static-dnn|...
         ("service.bench.cli", "app", "bench"),  # wrench bench static|continuum|...
         ("service.diagnosis.cli", "app", "diagnose"),  # wrench diagnose
+        ("service.offline.cli", "estimate", "estimate"),  # wrench estimate --model --in --out
+        ("service.offline.cli", "eval_", "eval"),  # wrench eval --model --data
     ]
     for module, attr, name in groups:
         try:

@@ -11,15 +11,18 @@ format is a table (Parquet, or CSV with the same header) whose columns are fixed
 - `g_x, g_y, g_z` gravity acceleration in the base frame (m/s², optional: level base (0, 0, -9.80665)),
 - `load_mass` (kg), `load_com_x/y/z` (m, flange frame) of the payload (optional),
 - `f_x, f_y, f_z, m_x, m_y, m_z` ground-truth wrench (N, N·m) the environment exerts on the robot, at the
-  flange origin in flange axes (optional),
+  flange origin in flange axes (optional); a file may give it in other axes (metadata `wrench_frame`, or the
+  columns `f_x_world` .. `m_z_world`, likewise `_base`, `_tool`, `_flange`): the loader converts it into the
+  flange frame by forward kinematics and keeps the original frame as `Recording.wrench_source_frame`,
 - `ft_fx .. ft_mz` a wrist F/T sensor's reading (N, N·m) in the sensor frame, as the sensor reports it,
 - `tendon_pos_k`, `tendon_tension_k` (k = 1..K) for tendon-driven robots (default units m and N; any unit the
   file declares is kept, since tendon channels are often raw counts),
 - `x_*` free extra columns. Any other column is an error that names it: nothing is silently dropped.
 
 File metadata (Parquet schema metadata key b"wrench", or `# key: value` comment lines leading a CSV) is JSON
-with `format_version` (1), `robot`, `units` (column -> unit), `source`, and optionally `effects`, `scenario`
-and `derived` (channels the writer derived or defaulted). See docs/recordings.md.
+with `format_version` (1), `robot`, `units` (column -> unit), `source`, and optionally `effects`, `scenario`,
+`derived` (channels the writer derived or defaulted), `wrench_frame` (axes of the f_*/m_* columns in the file)
+and `wrench_source_frame` (the frame the ground truth was given in before conversion). See docs/recordings.md.
 """
 
 from __future__ import annotations
@@ -51,7 +54,12 @@ LEVEL_BASE_GRAVITY = (0.0, 0.0, -9.80665)
 #: Channels the loader may derive or default; `Recording.derived` holds a subset of these.
 DERIVABLE_CHANNELS = frozenset({"qd", "gravity", "episode"})
 
-_META_KEYS = ("format_version", "robot", "source", "units", "effects", "scenario", "derived")
+_META_KEYS = ("format_version", "robot", "source", "units", "effects", "scenario", "derived", "wrench_frame",
+              "wrench_source_frame")
+#: Frames the ground-truth wrench may be given in besides a named frame of the robot's model (see
+#: `_wrench_to_flange`); the column suffixes f_x_<frame> .. m_z_<frame> name one of these.
+WRENCH_FRAMES = ("flange", "tool", "base", "world")
+_SUFFIXED_WRENCH = re.compile(r"^([fm]_[xyz])_(flange|tool|base|world)$")
 
 # Per-joint channels, indexed 1..n; per-tendon channels, indexed 1..K.
 _JOINT_GROUPS = ("q", "qd", "qdd", "tau", "cur")
@@ -133,6 +141,8 @@ class Recording:
     wrench [N, 6] (f, m) in N, N·m, exerted by the environment on the robot at the flange, flange axes;
     ft [N, 6] F/T sensor reading, sensor frame; tendon_pos, tendon_tension [N, K]; extra: x_* columns [N].
     `derived` names the channels the loader derived or defaulted (subset of {"qd", "gravity", "episode"}).
+    `wrench_source_frame` is the frame the ground-truth wrench was given in ("flange", "tool", "base", "world" or
+    a frame of the robot's model); `wrench` itself is always at the flange, flange axes.
     Build one with `Recording.from_arrays` or `load_recording`, which validate; the constructor checks
     shapes and dtypes only.
     """
@@ -158,6 +168,7 @@ class Recording:
     effects: str | None = None
     scenario: Any = None
     derived: frozenset[str] = frozenset()
+    wrench_source_frame: str = "flange"
 
     def __post_init__(self) -> None:
         n = self.t.shape[0] if self.t.ndim == 1 else -1
@@ -242,6 +253,7 @@ class Recording:
         derived: Iterable[str] = (),
         validate_robot: bool = True,
         path: str = "<arrays>",
+        wrench_frame: str = "flange",
     ) -> Recording:
         """Build a recording from arrays, validated exactly as `load_recording` validates a file.
 
@@ -251,6 +263,7 @@ class Recording:
         in `derived`.
         `robot` is an id (resolved with `service.robots.get_robot` when `validate_robot`) or a Robot object.
         `derived` lists channels the caller itself derived. `path` names the origin in error messages.
+        `wrench_frame` says in which frame `wrench` is given (see `load_recording`); it is converted to the flange.
         """
         columns: dict[str, np.ndarray] = {"t": _as_1d(path, "t", t)}
         n = columns["t"].shape[0]
@@ -285,7 +298,7 @@ class Recording:
         robot_id = robot if isinstance(robot, str) else robot.id
         resolved = None if isinstance(robot, str) else robot
         meta = _Meta(robot=robot_id, source=source, units=dict(units or {}), effects=effects,
-                     scenario=scenario, derived=frozenset(derived))
+                     scenario=scenario, derived=frozenset(derived), wrench_frame=wrench_frame)
         return _build(columns, meta, path=path, robot=resolved, validate_robot=validate_robot)
 
     def to_columns(self) -> dict[str, np.ndarray]:
@@ -380,6 +393,10 @@ def concat(
         if set(rec.extra) != set(first.extra):
             raise RecordingError(where, None, f"recording {k} has extra columns {sorted(rec.extra)}, "
                                               f"recording 0 has {sorted(first.extra)}")
+        if rec.wrench_source_frame != first.wrench_source_frame:
+            raise RecordingError(where, "f_x", f"recording {k} had its wrench given in the "
+                                               f"{rec.wrench_source_frame} frame, recording 0 in the "
+                                               f"{first.wrench_source_frame} frame")
         if dict(rec.units) != dict(first.units):
             both = set(rec.units) | set(first.units)
             diff = sorted(c for c in both if rec.units.get(c) != first.units.get(c))
@@ -443,6 +460,8 @@ def save_recording(rec: Recording, path: str | Path) -> Path:
         meta["effects"] = rec.effects
     if rec.scenario is not None:
         meta["scenario"] = rec.scenario
+    if rec.wrench_source_frame != "flange":
+        meta["wrench_source_frame"] = rec.wrench_source_frame  # history only: the columns are in flange axes
     try:
         meta_json = json.dumps(meta, ensure_ascii=False)
     except TypeError as err:
@@ -462,6 +481,8 @@ def save_recording(rec: Recording, path: str | Path) -> Path:
         lines.append(f"# scenario: {json.dumps(rec.scenario, ensure_ascii=False)}")
     lines.append(f"# units: {json.dumps(meta['units'], ensure_ascii=False)}")
     lines.append(f"# derived: {', '.join(sorted(rec.derived))}")
+    if rec.wrench_source_frame != "flange":
+        lines.append(f"# wrench_source_frame: {rec.wrench_source_frame}")
     lines.append(",".join(columns))
     body = io.BytesIO()
     # Arrow writes the shortest decimal that reads back as the same float64: CSV round-trips exactly too.
@@ -586,6 +607,8 @@ class _Meta:
     effects: str | None = None
     scenario: Any = None
     derived: frozenset[str] = frozenset()
+    wrench_frame: str | None = None
+    wrench_source_frame: str | None = None
 
 
 def _parse_meta(where: str, meta: Mapping[str, Any]) -> _Meta:
@@ -598,7 +621,7 @@ def _parse_meta(where: str, meta: Mapping[str, Any]) -> _Meta:
     if version != FORMAT_VERSION:
         raise RecordingError(where, None, f"format_version {version!r} is not supported (this reader reads "
                                           f"{FORMAT_VERSION})")
-    for key in ("robot", "source", "effects"):
+    for key in ("robot", "source", "effects", "wrench_frame", "wrench_source_frame"):
         if meta.get(key) is not None and not isinstance(meta[key], str):
             raise RecordingError(where, None, f"metadata {key!r} must be a string, got {meta[key]!r}")
     units = meta.get("units", {})
@@ -610,7 +633,8 @@ def _parse_meta(where: str, meta: Mapping[str, Any]) -> _Meta:
         raise RecordingError(where, None, f"metadata 'derived' {derived!r} must list channels among "
                                           f"{sorted(DERIVABLE_CHANNELS)}")
     return _Meta(robot=meta.get("robot"), source=meta.get("source") or "", units=dict(units),
-                 effects=meta.get("effects"), scenario=meta.get("scenario"), derived=frozenset(derived))
+                 effects=meta.get("effects"), scenario=meta.get("scenario"), derived=frozenset(derived),
+                 wrench_frame=meta.get("wrench_frame"), wrench_source_frame=meta.get("wrench_source_frame"))
 
 
 def _columns_from_table(where: str, table: pa.Table) -> dict[str, np.ndarray]:
@@ -809,6 +833,7 @@ def _build(columns: Mapping[str, np.ndarray], meta: _Meta, *, path: str, robot: 
     for name, arr in columns.items():
         if arr.shape[0] != n:
             raise RecordingError(where, name, f"length {arr.shape[0]}, expected {n} (the length of t)")
+    columns, meta = _suffixed_wrench(where, columns, meta)
     _classify(where, columns)
 
     # Robot first: the per-joint checks below need its joint count and types.
@@ -899,6 +924,20 @@ def _build(columns: Mapping[str, np.ndarray], meta: _Meta, *, path: str, robot: 
         names = list(_FIXED_GROUPS[group])
         return stack(names) if names[0] in columns else None
 
+    wrench = fixed("wrench")
+    frame = meta.wrench_frame or "flange"
+    source_frame = meta.wrench_source_frame or "flange"
+    if frame != "flange":
+        if wrench is None:
+            raise RecordingError(where, "f_x", f"wrench_frame {frame!r} is given but the recording has no "
+                                               "wrench columns f_x .. m_z")
+        if meta.wrench_source_frame not in (None, frame):
+            problem = (f"wrench_frame {frame!r} disagrees with wrench_source_frame "
+                       f"{meta.wrench_source_frame!r}; give one of them")
+            raise RecordingError(where, "f_x", problem)
+        wrench = _wrench_to_flange(where, robot, frame, q, gravity, wrench)
+        source_frame = frame
+
     return Recording(
         robot=meta.robot,
         t=t,
@@ -911,7 +950,7 @@ def _build(columns: Mapping[str, np.ndarray], meta: _Meta, *, path: str, robot: 
         cur=stack(groups["cur"]),
         load_mass=values.get("load_mass"),
         load_com=fixed("load_com"),
-        wrench=fixed("wrench"),
+        wrench=wrench,
         ft=fixed("ft"),
         tendon_pos=stack(groups["tendon_pos"]),
         tendon_tension=stack(groups["tendon_tension"]),
@@ -921,4 +960,96 @@ def _build(columns: Mapping[str, np.ndarray], meta: _Meta, *, path: str, robot: 
         effects=meta.effects,
         scenario=meta.scenario,
         derived=frozenset(derived),
+        wrench_source_frame=source_frame,
     )
+
+
+# -----------------------------------------------------------------------------------------------------------
+# Ground-truth wrench given in other frames
+
+
+def _suffixed_wrench(where: str, columns: Mapping[str, np.ndarray], meta: _Meta) -> tuple[dict[str, np.ndarray],
+                                                                                            _Meta]:
+    """Rename the columns f_x_<frame> .. m_z_<frame> to f_x .. m_z; the frame goes to `meta.wrench_frame`."""
+    frames: dict[str, list[str]] = {}
+    for name in columns:
+        m = _SUFFIXED_WRENCH.match(name)
+        if m:
+            frames.setdefault(m.group(2), []).append(name)
+    if not frames:
+        return dict(columns), meta
+    if len(frames) > 1:
+        names = sorted(n for group in frames.values() for n in group)
+        raise RecordingError(where, names[0], f"wrench columns in several frames ({', '.join(names)}); a "
+                                              "recording gives its ground-truth wrench in one frame")
+    frame, present = next(iter(frames.items()))
+    plain = [c for c in _FIXED_GROUPS["wrench"] if c in columns]
+    if plain:
+        raise RecordingError(where, plain[0], f"both {plain[0]} and {present[0]} are columns; give the wrench "
+                                              "once, in one frame")
+    missing = [f"{c}_{frame}" for c in _FIXED_GROUPS["wrench"] if f"{c}_{frame}" not in columns]
+    if missing:
+        names = ", ".join(f"{c}_{frame}" for c in _FIXED_GROUPS["wrench"])
+        raise RecordingError(where, missing[0], f"missing: {names} must all be present or all absent")
+    if meta.wrench_frame not in (None, frame):
+        raise RecordingError(where, present[0], f"the column names say frame {frame!r} but the metadata "
+                                                f"wrench_frame says {meta.wrench_frame!r}")
+
+    def plain_name(name: str) -> str:
+        m = _SUFFIXED_WRENCH.match(name)
+        return m.group(1) if m else name
+
+    renamed = {plain_name(name): arr for name, arr in columns.items()}
+    units = {plain_name(name): unit for name, unit in meta.units.items()}
+    return renamed, dataclasses.replace(meta, wrench_frame=frame, units=units)
+
+
+def _wrench_to_flange(where: str, robot: RobotLike | None, frame: str, q: np.ndarray, gravity: np.ndarray,
+                      wrench: np.ndarray) -> np.ndarray:
+    """The ground-truth wrench [N, 6] (N, N·m) given in `frame`, expressed at the flange origin in flange axes.
+
+    Poses come from forward kinematics of the recording's robot at each row's q (`Physics.frame_pose`, base frame).
+    - `base`, `world`: a wrench at the flange origin (a point force at the contact) in base / world axes; only
+      the rotation R_BF (flange axes in base axes) applies: f_F = R_BF^T f_B, m_F = R_BF^T m_B. `world` axes are
+      the base's: accepted only where gravity points along the base's -z on every row (a level base; the turn
+      about the vertical between base and world is not observable and taken as none).
+    - `tool` or a frame of the robot's model X: a wrench at X's origin in X's axes. With ^F T_X = (R, p) the pose
+      of X in the flange frame, the force rotates and its moment is transported to the flange origin:
+      f_F = R f_X, m_F = R m_X + p x f_F. (X at the flange origin, as a contact link often is: p = 0.)
+    """
+    if frame == "flange":
+        return wrench
+    if robot is None or not hasattr(robot, "model"):
+        problem = (f"wrench_frame {frame!r}: converting the wrench into the flange frame needs the robot's "
+                   "kinematics; load with validate_robot=True and a robot with a rigid-body description")
+        raise RecordingError(where, "f_x", problem)
+    from service.physics.core import Physics
+
+    physics = Physics(robot)  # type: ignore[arg-type]
+    if frame not in WRENCH_FRAMES and not physics.model.existFrame(frame):
+        names = [f.name for f in physics.model.frames if f.name != "universe"]
+        problem = (f"wrench_frame {frame!r} is neither one of {', '.join(WRENCH_FRAMES)} nor a frame of robot "
+                   f"{robot.id!r} (frames: {', '.join(names)})")
+        raise RecordingError(where, "f_x", problem)
+    force, moment = wrench[:, :3], wrench[:, 3:]
+    flange_in_base = physics.frame_pose(q, "flange")
+    if frame in ("base", "world"):
+        if frame == "world":
+            g_norm = np.linalg.norm(gravity, axis=1)
+            tilted = (np.linalg.norm(gravity[:, :2], axis=1) > 1e-9 * g_norm) | (gravity[:, 2] >= 0)
+            if tilted.any():
+                row = int(np.argmax(tilted))
+                problem = (f"wrench_frame 'world' needs a level base (gravity along the base's -z), but row {row} "
+                           f"has gravity {gravity[row].tolist()} m/s^2 in the base frame; give the wrench in "
+                           "base axes")
+                raise RecordingError(where, "f_x", problem)
+        rot = flange_in_base[:, :3, :3]  # R_BF: columns are the flange axes in base coordinates
+        return np.concatenate([np.einsum("nji,nj->ni", rot, force), np.einsum("nji,nj->ni", rot, moment)], axis=1)
+    frame_in_base = physics.frame_pose(q, frame)
+    # ^F T_X = (^B T_F)^-1 ^B T_X: R = R_BF^T R_BX, p = R_BF^T (p_BX - p_BF)
+    rot_bf = flange_in_base[:, :3, :3]
+    rot = np.einsum("nji,njk->nik", rot_bf, frame_in_base[:, :3, :3])
+    offset = np.einsum("nji,nj->ni", rot_bf, frame_in_base[:, :3, 3] - flange_in_base[:, :3, 3])
+    force_f = np.einsum("nij,nj->ni", rot, force)
+    moment_f = np.einsum("nij,nj->ni", rot, moment) + np.cross(offset, force_f)
+    return np.concatenate([force_f, moment_f], axis=1)

@@ -24,7 +24,8 @@ Sign conventions, with their sources
   ground pushes the foot up; 3 to 17 N on this log), it tracks +F_z of the torque solve (correlation 0.96 on contact
   samples, slope +1.3; the opposite sign would give a negative slope), column 0 tracks +F_x (correlation 0.77), and
   column 1 is the lateral force, along the joint axes, which the leg cannot observe. Vertical = column 2 (z).
-  During the flight phase (ticks ~1,510-1,655 after the first) the three columns read 0.02 / 0.00 / 0.01 N
+  During the only flight phase (joined rows ~1,510-1,655, 1.5 s into the 3 s log; the foot is already on the
+  sensor at the first tick, so no earlier no-contact window exists) the three columns read +0.02 / +0.00 / +0.03 N
   (std 0.1-0.2 N): the start-up zeroing left no offset worth removing.
 - `slider_positions` (2 columns, 0..1, nearly constant on this log: std < 0.001): NOT the rail. They are the two
   analog sliders (user knobs) of the control board, `sliders_[0..1]` on can1 in the same driver; the rail is
@@ -52,6 +53,12 @@ Methods (forces in world axes at the foot point, N; y is unobservable and return
     - "passive": the rail is frictionless and unactuated, so the slider's row of the full model holds with zero
       torque; zdd becomes a third unknown: M[:, z] zdd - J^T F = [0, tau] - RNEA_full(q, qd, [0, qdd]).
 (b) upstream: F = -(J_lin^T)^+ tau (no gravity), y = 0 as upstream's basic QR solution gives.
+
+What limits the dynamics terms on this log: in flight the HFE angle rings at ~40-70 Hz (velocity -12 -> +2 ->
+-8 rad/s within 20 ms) while the measured torque swings about 1 N·m; the URDF inertias would need several N·m
+for that acceleration, so the high-frequency part of q is most likely not rigid-link motion (the joint angle is
+the motor encoder's divided by the 9:1 gear ratio, so transmission compliance shows in it). Inertial terms from a 31 ms filter therefore add about as much error as
+they remove; they do not change the gain error of the push-off (estimate/ATI slope ~1.3 on contact samples).
 
 Run `python -m service.bench.hopper_reference [--data-dir DIR]` for the comparison table.
 """

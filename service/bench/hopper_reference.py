@@ -57,8 +57,9 @@ Methods (forces in world axes at the foot point, N; y is unobservable and return
 What limits the dynamics terms on this log: in flight the HFE angle rings at ~40-70 Hz (velocity -12 -> +2 ->
 -8 rad/s within 20 ms) while the measured torque swings about 1 N·m; the URDF inertias would need several N·m
 for that acceleration, so the high-frequency part of q is most likely not rigid-link motion (the joint angle is
-the motor encoder's divided by the 9:1 gear ratio, so transmission compliance shows in it). Inertial terms from a 31 ms filter therefore add about as much error as
-they remove; they do not change the gain error of the push-off (estimate/ATI slope ~1.3 on contact samples).
+the motor encoder's divided by the 9:1 gear ratio, so transmission compliance shows in it). Inertial terms
+from a 31 ms filter therefore add about as much error as they remove; they do not change the gain error of the
+push-off (estimate/ATI slope ~1.3 on contact samples).
 
 Run `python -m service.bench.hopper_reference [--data-dir DIR]` for the comparison table.
 """

@@ -183,7 +183,8 @@ class WrenchEstimate:
     @staticmethod
     def unchecked(wrench: np.ndarray, frame: str, sigma: np.ndarray | None, flags: np.ndarray,
                   singular_values: np.ndarray | None, weak_directions: np.ndarray | None,
-                  tau_ext: np.ndarray | None) -> WrenchEstimate:
+                  tau_ext: np.ndarray | None, out_of_range: np.ndarray | None = None,
+                  input_channels: tuple[str, ...] = ()) -> WrenchEstimate:
         """The estimate, built without the frozen dataclass's per-field __init__ (the per-sample hot path).
 
         The caller guarantees what `__post_init__` would fix: flags is an int64 [N] array, N = wrench rows.
@@ -191,7 +192,7 @@ class WrenchEstimate:
         est = object.__new__(WrenchEstimate)
         est.__dict__.update(wrench=wrench, frame=frame, sigma=sigma, flags=flags, singular_values=singular_values,
                             weak_directions=weak_directions, tau_ext=tau_ext, dynamics_ignored=None,
-                            out_of_range=None, input_channels=())
+                            out_of_range=out_of_range, input_channels=input_channels)
         return est
 
     def flag_names(self, i: int) -> list[str]:

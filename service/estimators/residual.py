@@ -20,7 +20,9 @@ Per sample, in a streaming session:
 `estimate` on a batch is a fresh session over the batch in order; a session fed the same samples one by one or in
 any chunks gives identical numbers. FLAG_WARMING_UP marks the first window - 1 samples of a sequence model (the
 window is padded with the first sample, as in training); FLAG_OUT_OF_RANGE an input more than 10 % of its training
-range outside it.
+range (the bundle's min-max normaliser: the min/max of each network input in training) outside it, and
+`WrenchEstimate.out_of_range` names the channels (q_k, qd_k, load_mass; `envelope.InputEnvelope`). These estimates
+carry no calibrated sigma, so there is no interval to widen.
 
 Runtime: numpy, Pinocchio and onnxruntime only, never torch.
 """
@@ -46,6 +48,7 @@ from service.estimators.base import (
     MissingInput,
     WrenchEstimate,
 )
+from service.estimators.envelope import InputEnvelope
 from service.estimators.identified import IdentifiedModel
 from service.estimators.jacobian import WEAK_DIRECTION_RATIO, observability
 from service.estimators.kalman import JointKalman, KalmanParams
@@ -98,6 +101,18 @@ def build_features(channels: Sequence[str], q: np.ndarray, qd: np.ndarray | None
     return np.concatenate(parts, axis=1)
 
 
+def envelope_channels(channels: Sequence[str], n_features: int) -> tuple[str, ...]:
+    """Names of the `n_features` network inputs of `channels` (q_k, qd_k, load_mass; x_k for a generic input)."""
+    joint = [c for c in channels if c != "load_mass"]
+    width = (n_features - ("load_mass" in channels)) // max(1, len(joint))
+    names: list[str] = []
+    for ch in channels:
+        names += ["load_mass"] if ch == "load_mass" else [f"{ch}_{k + 1}" for k in range(width)]
+    if len(names) != n_features:  # a layout this cannot split: number the inputs
+        names = [f"x_{k + 1}" for k in range(n_features)]
+    return tuple(names)
+
+
 # --- free-motion predictors ---------------------------------------------------------------------------------------
 
 class NetworkPredictor:
@@ -116,15 +131,19 @@ class NetworkPredictor:
         self.kind = kind
         self._scale = (2.0 / (normaliser.high - normaliser.low)).astype(float)
         self._low = np.asarray(normaliser.low, dtype=float)
+        #: The training envelope: the normaliser's min/max per input, RANGE_MARGIN of the span on each side.
+        self.envelope = InputEnvelope(envelope_channels(self.channels, self._low.size), self._low,
+                                      np.asarray(normaliser.high, dtype=float), RANGE_MARGIN)
 
     def new_state(self) -> dict[str, Any]:
         return {"buffer": None, "seen": 0}
 
-    def predict(self, state: dict[str, Any], inputs: JointInputs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Prediction [k, n], warming-up mask [k], out-of-range mask [k] for the next k samples."""
+    def predict(self, state: dict[str, Any], inputs: JointInputs
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Prediction [k, n], warming-up mask [k], out-of-range mask [k, C] (`self.envelope`'s channels)."""
         x = build_features(self.channels, inputs.q, inputs.qd, inputs.load_mass)
+        out_of_range = self.envelope.mask(x)
         z = (x - self._low) * self._scale - 1.0
-        out_of_range = np.any(np.abs(z) > 1.0 + 2.0 * RANGE_MARGIN, axis=1)
         z32 = z.astype(np.float32)
         k = z32.shape[0]
         if self.window > 0:
@@ -156,6 +175,7 @@ class IdentifiedPredictor:
     """The identified rigid-body + friction model; qdd by backward difference of qd kept in the session."""
 
     kind = "identified"
+    envelope = None  # a physical model: no training envelope
 
     def __init__(self, model: IdentifiedModel, dt: float):
         self.model = model
@@ -164,7 +184,8 @@ class IdentifiedPredictor:
     def new_state(self) -> dict[str, Any]:
         return {"qd": None, "t": None}
 
-    def predict(self, state: dict[str, Any], inputs: JointInputs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def predict(self, state: dict[str, Any], inputs: JointInputs
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         qd = inputs.qd
         if qd is None:
             raise MissingInput("residual (identified)", "qd")
@@ -181,7 +202,7 @@ class IdentifiedPredictor:
         state["qd"], state["t"] = prev_qd, prev_t
         assert inputs.gravity is not None
         tau = self.model.predict(inputs.q, qd, qdd, inputs.gravity, inputs.load_mass, inputs.load_com)
-        return tau, np.zeros(k, dtype=bool), np.zeros(k, dtype=bool)
+        return tau, np.zeros(k, dtype=bool), None
 
 
 # --- the mapping ----------------------------------------------------------------------------------------------------
@@ -300,9 +321,14 @@ class ResidualSession(EstimatorSession):
             tau_ext = self.filter.run(tau_ext, inputs.qd)
         J = est.jacobian(inputs.q)
         F, s, U, flags = damped_wrench(J, tau_ext, est.damping, est.singular_ratio)
-        flags = flags | np.where(warming, FLAG_WARMING_UP, 0) | np.where(out_of_range, FLAG_OUT_OF_RANGE, 0)
+        flags = flags | np.where(warming, FLAG_WARMING_UP, 0)
+        channels: tuple[str, ...] = ()
+        if out_of_range is not None:
+            flags = flags | np.where(out_of_range.any(axis=1), FLAG_OUT_OF_RANGE, 0)
+            channels = est.predictor.envelope.channels  # type: ignore[union-attr]
         return WrenchEstimate(wrench=F, frame="flange", flags=flags.astype(np.int64), singular_values=s,
-                              weak_directions=U, tau_ext=tau_ext)
+                              weak_directions=U, tau_ext=tau_ext, out_of_range=out_of_range,
+                              input_channels=channels)
 
 
 # --- bundles ----------------------------------------------------------------------------------------------------------

@@ -16,7 +16,10 @@ the same samples into `session().step(...)` calls give bit-identical numbers.
 
 Warm-up: until a session has seen n samples the missing past is filled with its first sample (training pads the
 start of every recording the same way); those estimates are finite, answered, and flagged FLAG_WARMING_UP.
-Features outside the training range widened by `range_margin` of its span on each side raise FLAG_OUT_OF_RANGE.
+Features outside the training range (the bundle's min-max normaliser: each feature's min/max in training) widened
+by `range_margin` of its span on each side raise FLAG_OUT_OF_RANGE, and `WrenchEstimate.out_of_range` names them
+per sample (channels as `feature_names`: tendon_pos_1, tendon_tension_2, q_4 ...; `envelope.InputEnvelope`). These
+estimates carry no calibrated sigma, so there is no interval to widen.
 Output: wrench [N, 6] with the bundle's outputs (f_x, f_y) filled in and the rest 0, frame "tip".
 
 Runtime only: numpy and onnxruntime, never torch.
@@ -45,6 +48,7 @@ from service.estimators.base import (
     MissingInput,
     WrenchEstimate,
 )
+from service.estimators.envelope import InputEnvelope
 from service.estimators.onnx import make_session
 
 #: Seed 004's 6 features as (input channel, column) pairs.
@@ -172,7 +176,8 @@ class SequenceEstimator(Estimator):
             raise SequenceBundleError(f"output scale needs {len(self.outputs)} values")
         self.range_margin = float(range_margin)
         self._scale = 2.0 / (self.high - self.low)
-        self._limit = 1.0 + 2.0 * self.range_margin
+        #: The training envelope of the features (the normaliser's min/max, range_margin of the span each side).
+        self.envelope = InputEnvelope(tuple(self.feature_names()), self.low, self.high, self.range_margin)
         self.onnx_path = Path(session) if isinstance(session, str | Path) else None
         self.session_ort = session if isinstance(session, ort.InferenceSession) else make_session(session)
         self.input_name = input_name or self.session_ort.get_inputs()[0].name
@@ -259,10 +264,10 @@ class SequenceSession(EstimatorSession):
 
     def step(self, inputs: JointInputs) -> WrenchEstimate:
         est = self.est
-        x = est.scale(est.features(inputs))
-        out_of_range = np.any(np.abs(x) > est._limit, axis=1)
-        xf = x.astype(np.float32)
-        n = x.shape[0]
+        raw = est.features(inputs)
+        out_of_range = est.envelope.mask(raw)
+        xf = est.scale(raw).astype(np.float32)
+        n = raw.shape[0]
         yn = np.empty((n, len(est.outputs)))
         flags = np.zeros(n, dtype=np.int64)
         for i in range(n):
@@ -270,8 +275,9 @@ class SequenceSession(EstimatorSession):
             yn[i] = est.run_window(self._push(xf[i]))
         wrench = np.zeros((n, 6))
         wrench[:, est.out_cols] = yn * est.out_std + est.out_mean
-        flags |= np.where(out_of_range, FLAG_OUT_OF_RANGE, 0)
-        return WrenchEstimate(wrench=wrench, frame=est.frame, flags=flags)
+        flags |= np.where(out_of_range.any(axis=1), FLAG_OUT_OF_RANGE, 0)
+        return WrenchEstimate(wrench=wrench, frame=est.frame, flags=flags, out_of_range=out_of_range,
+                              input_channels=est.envelope.channels)
 
 
 def from_manifest(robot: Any, manifest: Any, bundle_dir: Any) -> SequenceEstimator:

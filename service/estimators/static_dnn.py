@@ -5,7 +5,9 @@ Per call, for each sample: one Pinocchio pass gives the joint frames and the fla
 normalised with the bundle's zero-mean unit-variance normaliser, the network runs in ONNX Runtime (one thread,
 session built once), and its output is de-normalised with the bundle's output scale. The SVD of the Jacobian
 gives the observability report (singular values of J^T, the wrench directions they belong to, FLAG_NEAR_SINGULAR)
-and the local scale of the conformal intervals; inputs outside the training range raise FLAG_OUT_OF_RANGE.
+and the local scale of the conformal intervals. The training envelope (the bundle's valid_ranges of q, tau_delta
+and fap, strict: no tolerance) is checked per channel (`WrenchEstimate.out_of_range`, channels q_k, tau_delta_k,
+fap_x..fap_z); a sample outside raises FLAG_OUT_OF_RANGE and its intervals widen by `envelope.widen_sigma`.
 
 Runtime only: numpy, Pinocchio and onnxruntime, never torch.
 """
@@ -23,6 +25,7 @@ import pinocchio as pin
 
 from service.errors import WrenchError
 from service.estimators.base import FLAG_OUT_OF_RANGE, Estimator, JointInputs, WrenchEstimate
+from service.estimators.envelope import InputEnvelope, joint_channel_names, widen_sigma
 from service.estimators.gravity import (
     GravityModel,
     NominalGravity,
@@ -49,6 +52,9 @@ __all__ = ["BundleMismatch", "StaticDNNEstimator", "from_manifest", "make_sessio
 
 #: Input channels whose training range a bundle may record (valid_ranges keys), in the order they are checked.
 RANGE_CHANNELS = ("q", "tau_delta", "fap")
+#: Tolerance of the envelope check, as a fraction of each channel's training span: strict (the network saw nothing
+#: beyond the recorded min/max).
+RANGE_TOLERANCE = 0.0
 
 
 class BundleMismatch(WrenchError):
@@ -128,7 +134,7 @@ class StaticDNNEstimator(Estimator):
         self._ref = pin.ReferenceFrame.LOCAL
         self.solver = JacobianSolver(robot.dof, 0.0, intervals)
         # The range-checked channels are columns of the feature row (q, tau_delta, then r_com = fap or 0 last).
-        n, cols, lo, hi = robot.dof, [], [], []
+        n, cols, lo, hi, names = robot.dof, [], [], [], []
         offsets = {"q": 0, "tau_delta": n, "fap": self.spec.size - 3}
         for key in RANGE_CHANNELS:
             if key in self.valid_ranges:
@@ -136,9 +142,13 @@ class StaticDNNEstimator(Estimator):
                 cols += list(range(offsets[key], offsets[key] + width))
                 lo.append(self.valid_ranges[key][0])
                 hi.append(self.valid_ranges[key][1])
+                names += ["fap_x", "fap_y", "fap_z"] if key == "fap" else list(joint_channel_names(key, n))
         self._range_cols = np.array(cols, dtype=np.intp)
         self._range_lo = np.concatenate(lo) if lo else np.zeros(0)
         self._range_hi = np.concatenate(hi) if hi else np.zeros(0)
+        #: The training envelope of the range-checked feature columns (None: the bundle records no ranges).
+        self.envelope = (InputEnvelope(tuple(names), self._range_lo, self._range_hi, RANGE_TOLERANCE) if cols
+                         else None)
         # Input buffers for small batches (the streaming case): no allocation per call for the float32 copy;
         # one set per thread (Physics is per thread too), so concurrent requests never share a buffer.
         self._local = threading.local()
@@ -273,25 +283,30 @@ class StaticDNNEstimator(Estimator):
 
     def _out_of_range(self, X: np.ndarray) -> np.ndarray:
         """[N] bool: a range-checked channel (q, tau_delta, fap: columns of X) outside the training range."""
-        v = X[:, self._range_cols]
-        return np.asarray(((v < self._range_lo) | (v > self._range_hi)).any(axis=1))
+        if self.envelope is None:
+            return np.zeros(X.shape[0], dtype=bool)
+        return np.asarray(self.envelope.mask(X[:, self._range_cols]).any(axis=1))
 
     def out_of_range(self, inputs: JointInputs, tau_delta: np.ndarray) -> np.ndarray:
-        flags = np.zeros(inputs.n_samples, dtype=bool)
-        values = {"q": inputs.q, "tau_delta": tau_delta, "fap": inputs.fap}
-        for key, (lo, hi) in self.valid_ranges.items():
-            v = values[key]
-            if key == "fap" and v is None:
-                v = np.zeros((inputs.n_samples, 3))
-            flags |= np.any((v < lo) | (v > hi), axis=1)
-        return flags
+        """[N] bool from the raw inputs (the same test as `_out_of_range` on the feature rows)."""
+        if self.envelope is None:
+            return np.zeros(inputs.n_samples, dtype=bool)
+        values = {"q": inputs.q, "tau_delta": tau_delta,
+                  "fap": np.zeros((inputs.n_samples, 3)) if inputs.fap is None else inputs.fap}
+        v = np.concatenate([values[key] for key in RANGE_CHANNELS if key in self.valid_ranges], axis=1)
+        return np.asarray(self.envelope.mask(v).any(axis=1))
 
     def _answer(self, X: np.ndarray, tau_delta: np.ndarray, J: np.ndarray) -> WrenchEstimate:
         wrench = self.network(X)
         s, U, flags, sigma = self.solver.observe(J)
-        if self.valid_ranges:
-            flags |= self._out_of_range(X).astype(np.int64) * FLAG_OUT_OF_RANGE
-        return WrenchEstimate.unchecked(wrench, "flange", sigma, flags, s, U, -tau_delta)
+        env = self.envelope
+        if env is None:
+            return WrenchEstimate.unchecked(wrench, "flange", sigma, flags, s, U, -tau_delta)
+        mask, distance = env.check(X[:, self._range_cols])
+        if distance is not None:  # some sample left the envelope: flag it, widen its intervals
+            flags |= mask.any(axis=1).astype(np.int64) * FLAG_OUT_OF_RANGE
+            sigma = widen_sigma(sigma, distance)
+        return WrenchEstimate.unchecked(wrench, "flange", sigma, flags, s, U, -tau_delta, mask, env.channels)
 
     def _estimate(self, inputs: JointInputs) -> WrenchEstimate:
         """One sample: the fast path (validated arrays taken as they are, see `jacobian.single_sample`).

@@ -33,6 +33,7 @@ import numpy as np
 
 from service.errors import WrenchError
 from service.estimators.base import FLAG_OUT_OF_RANGE, Estimator, JointInputs, WrenchEstimate
+from service.estimators.envelope import InputEnvelope
 from service.physics.core import STANDARD_GRAVITY, Physics
 from service.robots.robot import Robot
 
@@ -580,7 +581,9 @@ class ToolGravityEstimator(Estimator):
 
     Needs `ft` (the raw reading, sensor frame) and q (flange orientation by forward kinematics); gravity from
     `inputs.gravity`. FLAG_OUT_OF_RANGE marks readings beyond the sensor's rated range (robot YAML
-    `sensing.ft_sensor`) or orientation features outside the training range (valid_ranges "orientation").
+    `sensing.ft_sensor`) or orientation features outside the training range (valid_ranges "orientation"), both
+    strict; `WrenchEstimate.out_of_range` names them per sample (the orientation features of the representation,
+    then ft_f_x..ft_m_z). The estimate carries no calibrated sigma.
     """
 
     kind = "tool-gravity"
@@ -595,6 +598,13 @@ class ToolGravityEstimator(Estimator):
         self.name = name
         ft = robot.description.sensing.ft_sensor if robot.description.sensing is not None else None
         self.ft_range = None if ft is None else np.array([ft.force_range] * 3 + [ft.torque_range] * 3)
+        parts = []
+        if isinstance(gravity, NetworkGravity) and feature_range is not None:
+            parts.append(InputEnvelope(tuple(feature_names(gravity.representation)), *feature_range))
+        if self.ft_range is not None:
+            parts.append(InputEnvelope(tuple(f"ft_{a}" for a in WRENCH_AXES), -self.ft_range, self.ft_range))
+        #: What is range-checked, in mask order: the network's orientation features, then the F/T reading.
+        self.envelope = InputEnvelope.concat(parts) if parts else None
 
     def flange_rotation(self, q: np.ndarray) -> np.ndarray:
         return self.physics.frame_pose(q, "flange")[:, :3, :3]
@@ -609,18 +619,23 @@ class ToolGravityEstimator(Estimator):
         assert inputs.ft is not None and inputs.gravity is not None
         R = self.flange_rotation(inputs.q)
         flags = np.zeros(inputs.n_samples, dtype=np.int64)
+        checked = []
         if isinstance(self.gravity, NetworkGravity):
             X = self.gravity.features(R, inputs.gravity)
             grav = self.gravity.predict_features(X)
             if self.feature_range is not None:
-                lo, hi = self.feature_range
-                flags |= np.where(np.any((X < lo) | (X > hi), axis=1), FLAG_OUT_OF_RANGE, 0)
+                checked.append(X)
         else:
             grav = self.gravity.predict(R, inputs.gravity)
         if self.ft_range is not None:
-            flags |= np.where(np.any(np.abs(inputs.ft) > self.ft_range, axis=1), FLAG_OUT_OF_RANGE, 0)
+            checked.append(inputs.ft)
+        mask = None
+        if self.envelope is not None:
+            mask = self.envelope.mask(np.concatenate(checked, axis=1) if len(checked) > 1 else checked[0])
+            flags |= np.where(mask.any(axis=1), FLAG_OUT_OF_RANGE, 0)
         wrench = self.calibration.apply(inputs.ft - grav)
-        return WrenchEstimate(wrench=wrench, frame="flange", flags=flags)
+        return WrenchEstimate(wrench=wrench, frame="flange", flags=flags, out_of_range=mask,
+                              input_channels=() if self.envelope is None else self.envelope.channels)
 
     def describe(self) -> dict[str, Any]:
         out = super().describe() | {"name": self.name, "gravity_model": self.gravity.kind,

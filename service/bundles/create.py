@@ -107,13 +107,15 @@ def fit_identified_model(robot: Robot, rec: Recording, free_force_n: float = 0.0
 def load_for_robot(path: Path, robot: Robot) -> Recording:
     """The recording at `path`, checked to hold this robot's joints."""
     from service.recordings import load_recording
+    from service.robots import same_robot
 
     rec = load_recording(path, validate_robot=False)
     if rec.dof != robot.dof:
         raise BundleCreateError(f"recording {path} has {rec.dof} joints, robot {robot.id} has {robot.dof}; record "
                                 "(or import) the robot's own joints")
-    if rec.robot not in (robot.id, "") and Path(rec.robot).stem != robot.id:
-        raise BundleCreateError(f"recording {path} is for robot {rec.robot!r}, not {robot.id!r}")
+    if rec.robot and not same_robot(rec.robot, robot, named_in=path):
+        raise BundleCreateError(f"recording {path} is for robot {rec.robot!r}, not this {robot.id!r} (its "
+                                "description differs); import the recording with this robot's description")
     return rec
 
 
@@ -121,7 +123,7 @@ def create_bundle(robot_path: str | Path, kind: str, registry: str | Path, *, ve
                   recording: str | Path | None = None, damping: float | None = None, free_force_n: float = 0.0,
                   overwrite: bool = False, command: str = "wrench bundle create") -> Created:
     """Write a self-contained bundle for the robot described at `robot_path` (URDF + sidecar, or a DH YAML)."""
-    from service.bundles.embedded import embedded_robot, embedded_sources
+    from service.bundles.embedded import embedded_sources
     from service.bundles.manifest import sha256_file
     from service.bundles.write import FileSource, provenance, write_bundle
     from service.robots import get_robot
@@ -131,9 +133,8 @@ def create_bundle(robot_path: str | Path, kind: str, registry: str | Path, *, ve
     if kind == "identified" and recording is None:
         raise BundleCreateError("kind identified fits its model to a recording: pass --from REC")
     registry = Path(registry)
-    get_robot(robot_path)  # the description as given must build (its own error names the file)
+    robot = get_robot(robot_path)
     files, robot_names = embedded_sources(robot_path)
-    robot = embedded_robot(files, robot_names)  # what loading the bundle will build
     version = version or next_version(registry, robot.id, kind)
     target = registry / robot.id / version
     data: list[str] = []

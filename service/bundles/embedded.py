@@ -3,7 +3,8 @@
 A bundle for a robot that is not shipped lists its description under `manifest.robot.description_files` (the YAML
 first, then the URDF), each also listed under `files` with its sha256 like any other bundle file. Loading builds
 the robot from those copies, so the bundle serves on a machine that has nothing else of the robot; the
-fingerprint check of `load.py` then pins the description the model was made for.
+fingerprint check of `load.py` then pins the description the model was made for (`Robot.identity`: the parsed
+description and the URDF's bytes, not where the files lie).
 
 Layout inside the bundle: `robot/<name>.yaml` and `robot/<name>.urdf`. A sidecar whose `urdf:` points anywhere
 but a file beside it is embedded with that field set to the copied URDF's name (nothing else changes).
@@ -80,28 +81,14 @@ def embedded_sources(robot: str | Path) -> tuple[list[FileSource], list[str]]:
     return files, [yaml_name, urdf_name]
 
 
-def embedded_robot(files: list[FileSource], names: list[str]) -> Robot:
-    """The robot built from the files `embedded_sources` answered, as loading the bundle will build it."""
-    import tempfile
-
-    from service.bundles.write import _write_source
-    from service.robots.build import build_robot, load_description
-
-    by_name = {f.file: f for f in files}
-    with tempfile.TemporaryDirectory() as tmp:
-        for name in names:
-            _write_source(by_name[name].source, Path(tmp) / name, is_path_if_str=False)
-        yaml_path = Path(tmp) / names[0]
-        return build_robot(load_description(yaml_path), yaml_path.parent)
-
-
 def robot_from_bundle(bundle_dir: Path, manifest: Manifest) -> Robot:
     """Build the robot from the bundle's embedded description; each file is re-hashed against the manifest first.
 
     Raises `RobotDescriptionError` when a file is missing, altered, or does not describe a robot.
     """
     from service.bundles.load import _safe_relpath
-    from service.robots.build import build_robot, load_description
+    from service.robots import get_robot
+    from service.robots.build import load_description
 
     names = manifest.robot.description_files
     listed = {f.file: f.sha256 for f in manifest.files}
@@ -124,4 +111,4 @@ def robot_from_bundle(bundle_dir: Path, manifest: Manifest) -> Robot:
         if urdf_rel not in names:
             raise RobotDescriptionError(str(yaml_path), f"names URDF {desc.urdf}, which the bundle does not embed "
                                                         f"(embedded: {', '.join(names)})")
-    return build_robot(desc, yaml_path.parent)
+    return get_robot(yaml_path)  # one Robot per identity: the same object as the user's own files give

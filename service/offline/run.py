@@ -77,8 +77,12 @@ def recording_for(bundle: LoadedBundle, path: str | Path) -> Recording:
     if rec.dof != robot.dof:
         raise OfflineError(f"recording {path} has {rec.dof} joints, model {bundle.robot_id}/{bundle.version} is for "
                            f"{robot.dof}; use the recording of this robot")
-    if rec.robot and rec.robot != bundle.robot_id and Path(rec.robot).stem != bundle.robot_id:
-        raise OfflineError(f"recording {path} is for robot {rec.robot!r}, the model for {bundle.robot_id!r}")
+    from service.robots import same_robot
+
+    if rec.robot and not same_robot(rec.robot, robot, named_in=path):
+        raise OfflineError(f"recording {path} is for robot {rec.robot!r}, the model {bundle.robot_id}/"
+                           f"{bundle.version} for another description of {bundle.robot_id!r}; use the model made "
+                           "for this robot")
     return _derive_missing(rec)
 
 

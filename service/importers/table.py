@@ -198,7 +198,7 @@ class TableMap(_Strict):
     @model_validator(mode="after")
     def _sources_consistent(self) -> TableMap:
         if len(self.sources) > 1 and self.join is None:
-            raise ValueError("several sources need 'join' (key: a column every source has, or row)")
+            raise ValueError("join: several sources need it (key: a column every source has, or row)")
         if self.episodes is None:
             missing = [name for name, src in self.sources.items() if src.path is None]
             if missing:

@@ -53,6 +53,8 @@ wrench:
   # The sensor is fixed to the ground: its axes are world axes (z up). Sign, from the data: while the foot stands
   # (contact sensor low, knee torque 0.3-2.7 N·m) fz is +3 to +17 N, and about 0 in flight (contact sensor
   # high): the ground pushes the foot up, +z in world, so fz as logged is the force ON the robot (on_robot).
+  # The joint torques agree: in stance the measured tau follows tau = g(q) - J^T F with F as logged (correlation
+  # 0.97 at the knee, 0.68 at the hip); with fz negated the knee's correlation is -0.93.
   # With the foot a point contact at the flange (`contact`), the moment there is zero.
   frame: world
   sign: on_robot

@@ -44,7 +44,7 @@ import pyarrow.compute as pc
 import pyarrow.csv as pa_csv
 import pyarrow.parquet as pq
 
-from service.errors import JointCountMismatch, RecordingError
+from service.errors import JointCountMismatch, RecordingError, WrenchError
 
 FORMAT_VERSION = 1
 METADATA_KEY = b"wrench"
@@ -111,7 +111,7 @@ class RobotLike(Protocol):
     def joint_types(self) -> tuple[str, ...]: ...
 
 
-def _resolve_robot(robot: str) -> RobotLike:
+def _resolve_robot(robot: str, named_in: str | None = None) -> RobotLike:
     # Imported here, not at module level: reading a recording with validate_robot=False must not need
     # Pinocchio and the robot descriptions.
     if robot == "continuum":  # the tendon-driven segment of seed 004 has no rigid-body description
@@ -120,7 +120,29 @@ def _resolve_robot(robot: str) -> RobotLike:
         return CONTINUUM_ROBOT
     from service.robots import get_robot
 
+    # A relative description path resolves against the recording that names it, then the working directory.
+    if named_in is not None and not Path(robot).is_absolute() and Path(robot).suffix.lower() in (".urdf", ".yaml",
+                                                                                                   ".yml"):
+        beside = Path(named_in).parent / robot
+        if beside.exists():
+            return get_robot(beside)
     return get_robot(robot)
+
+
+def _same_robot(named: str, given: str | RobotLike, where: str) -> bool:
+    """Whether the robot a recording names is the one given: equal names, or one identity (service.robots)."""
+    given_name = given if isinstance(given, str) else given.id
+    if named == given_name:
+        return True
+    if named == "continuum" or given_name == "continuum":
+        return False
+    from service.robots import Robot, get_robot, same_robot
+
+    try:
+        robot = given if isinstance(given, Robot) else get_robot(given_name)
+        return same_robot(named, robot, named_in=where)
+    except WrenchError:
+        return False
 
 
 def _frozen(arr: np.ndarray | None) -> np.ndarray | None:
@@ -493,11 +515,13 @@ def save_recording(rec: Recording, path: str | Path) -> Path:
     return path
 
 
-def load_recording(path: str | Path, robot: str | None = None, validate_robot: bool = True) -> Recording:
+def load_recording(path: str | Path, robot: str | RobotLike | None = None, validate_robot: bool = True) -> Recording:
     """Read and validate a .parquet or .csv recording.
 
-    `robot` (an id or description path) is needed when the file's metadata names none, and must agree with it
-    when both are given. With `validate_robot` the robot is resolved (`UnknownRobot` if it does not exist) and
+    `robot` (an id, a description path or a Robot) is needed when the file's metadata names none, and must be
+    the same robot when both are given: equal names, or the same identity (`Robot.identity`), so a URDF named by
+    another path, or by its sidecar, matches. With `validate_robot` the robot is resolved (`UnknownRobot` if it
+    does not exist) and
     the joint count and per-joint units are checked against it. Raises `RecordingError` naming the column and
     the problem (rows are counted from 0, header and comment lines excluded).
     """
@@ -524,13 +548,17 @@ def load_recording(path: str | Path, robot: str | None = None, validate_robot: b
     else:
         table, meta_dict = _read_csv(path)
     meta = _parse_meta(where, meta_dict)
+    resolved = None
     if robot is not None:
-        if meta.robot is not None and meta.robot != robot:
-            problem = f"the file says robot {meta.robot!r} but robot={robot!r} was given"
+        given_name = robot if isinstance(robot, str) else robot.id
+        if meta.robot is not None and not _same_robot(meta.robot, robot, where):
+            problem = (f"the file says robot {meta.robot!r} but robot={given_name!r} was given, and they are not the "
+                       "same robot description (compared by identity: URDF content and sidecar)")
             raise RecordingError(where, None, problem)
-        meta = dataclasses.replace(meta, robot=robot)
+        meta = dataclasses.replace(meta, robot=given_name)
+        resolved = None if isinstance(robot, str) else robot
     columns = _columns_from_table(where, table)
-    return _build(columns, meta, path=where, robot=None, validate_robot=validate_robot)
+    return _build(columns, meta, path=where, robot=resolved, validate_robot=validate_robot)
 
 
 def _file_kind(path: Path) -> str:
@@ -840,7 +868,7 @@ def _build(columns: Mapping[str, np.ndarray], meta: _Meta, *, path: str, robot: 
     if meta.robot is None:
         raise RecordingError(where, None, "no robot id: the metadata names none; pass robot=...")
     if robot is None and validate_robot:
-        robot = _resolve_robot(meta.robot)
+        robot = _resolve_robot(meta.robot, named_in=where)
     joint_types = tuple(robot.joint_types) if robot is not None else None
 
     q_names = _indexed_set(where, columns, "q")

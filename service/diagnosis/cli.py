@@ -25,7 +25,8 @@ console = Console()
 def diagnose_cmd(
     ctx: typer.Context,
     robot_id: Annotated[str | None, typer.Option("--robot", help="robot id or description path")] = None,
-    real: Annotated[Path | None, typer.Option("--real", help="the measured recording (.parquet or .csv)")] = None,
+    real: Annotated[Path | None, typer.Option("--real", "--recording",
+                                              help="the measured recording (.parquet or .csv)")] = None,
     sim: Annotated[Path | None, typer.Option("--sim", help="the matching simulated recording (optional)")] = None,
     bundle: Annotated[Path | None, typer.Option("--bundle", help="bundle whose estimator is scored")] = None,
     holdout: Annotated[float, typer.Option("--holdout", help="fraction of time blocks held out")] = 0.3,
@@ -47,8 +48,9 @@ def diagnose_cmd(
 
     try:
         robot = get_robot(robot_id)
-        rec = load_recording(real, robot=robot.id if Path(robot_id).suffix == "" else None)
-        sim_rec = load_recording(sim, robot=rec.robot) if sim is not None else None
+        # The Robot itself: a recording without robot metadata takes it, one that names a robot must be it.
+        rec = load_recording(real, robot=robot)
+        sim_rec = load_recording(sim, robot=robot) if sim is not None else None
         with console.status("diagnosing ..."):
             report = diagnose(rec, robot, sim=sim_rec, bundle=bundle, holdout=holdout, seed=seed, static=static)
         paths = report.write(out)

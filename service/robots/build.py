@@ -18,7 +18,19 @@ from pydantic import ValidationError
 
 from service.errors import RobotDescriptionError
 from service.robots.description import FrameEntry, JointEntry, RobotDescription
-from service.robots.robot import Robot, SensingSpec
+from service.robots.robot import Robot, SensingSpec, description_identity
+from service.robots.sidecar import (
+    JointLimitsInForce,
+    LoadedSidecar,
+    UrdfSource,
+    fill_sidecar,
+    limits_in_force,
+    overridden_fields,
+    parse_urdf,
+    placeholder_warnings,
+    read_urdf,
+    urdf_path_for,
+)
 
 
 def _frame_se3(frame: FrameEntry) -> pin.SE3:
@@ -90,39 +102,11 @@ def build_dh_model(desc: RobotDescription) -> tuple[pin.Model, str]:
     return model, "flange"
 
 
-def _example_robot_data_urdf(name: str) -> tuple[str, str]:
-    """Paths (urdf, package dir) of a robot shipped by the example-robot-data package."""
-    try:
-        from example_robot_data.utils import getModelPath  # type: ignore[import-not-found]
-    except ImportError as exc:  # pragma: no cover - dependency of the package
-        raise RobotDescriptionError(name, "example-robot-data-loaders is not installed") from exc
-    table = {
-        "panda": ("panda_description", "/urdf/panda.urdf"),
-        "ur5": ("ur_description", "/urdf/ur5_robot.urdf"),
-    }
-    if name not in table:
-        raise RobotDescriptionError(name, f"example-robot-data robot must be one of {sorted(table)}")
-    pkg, sub = table[name]
-    robots_dir = getModelPath(pkg + sub)
-    return f"{robots_dir}/{pkg}{sub}", robots_dir
-
-
-def build_urdf_model(desc: RobotDescription, yaml_dir: Path) -> pin.Model:
-    """Pinocchio model from a URDF, keeping `urdf_joints` in that order and locking the rest."""
+def build_urdf_model(desc: RobotDescription, urdf: UrdfSource) -> pin.Model:
+    """Pinocchio model from a URDF, keeping `urdf_joints` in that order, locking the rest, applying `limits`."""
     assert desc.urdf is not None
-    if desc.urdf.startswith("example-robot-data:"):
-        urdf_path, package_dir = _example_robot_data_urdf(desc.urdf.split(":", 1)[1])
-        package_dirs = [package_dir]
-    else:
-        urdf_path = str((yaml_dir / desc.urdf).resolve())
-        package_dirs = [str(yaml_dir)]
-    if not Path(urdf_path).exists():
-        raise RobotDescriptionError(str(yaml_dir), f"URDF file {urdf_path} does not exist")
-    try:
-        full = pin.buildModelFromUrdf(urdf_path)
-    except Exception as exc:  # pinocchio raises plain RuntimeError/ValueError on bad URDF
-        raise RobotDescriptionError(urdf_path, f"pinocchio could not parse the URDF: {exc}") from exc
-    del package_dirs  # meshes are not needed for dynamics
+    urdf_path = urdf.path
+    full = parse_urdf(urdf)
     names = list(full.names)[1:]
     keep = desc.urdf_joints or names
     missing = [j for j in keep if j not in names]
@@ -145,6 +129,12 @@ def build_urdf_model(desc: RobotDescription, yaml_dir: Path) -> pin.Model:
     for j in range(1, reduced.njoints):
         if reduced.joints[j].nq != 1:
             raise RobotDescriptionError(urdf_path, f"joint {reduced.names[j]} is not a 1-DoF joint")
+    lim = limits_in_force(full, list(keep), desc.limits, urdf_path)
+    # Overrides replace the URDF's limits in the model itself, so every user of Robot.lower/upper/... sees them.
+    reduced.lowerPositionLimit = lim.lower.copy()
+    reduced.upperPositionLimit = lim.upper.copy()
+    reduced.velocityLimit = lim.velocity.copy()
+    reduced.effortLimit = lim.effort.copy()
     if desc.flange_parent is None or not reduced.existFrame(desc.flange_parent):
         raise RobotDescriptionError(urdf_path, f"flange_parent frame {desc.flange_parent!r} not found in the URDF")
     parent_frame = reduced.frames[reduced.getFrameId(desc.flange_parent)]
@@ -166,13 +156,26 @@ def _joint_types(model: pin.Model) -> tuple[str, ...]:
     return tuple(types)
 
 
-def load_description(path: Path) -> RobotDescription:
+def _read_yaml(path: Path) -> dict:
     try:
-        raw = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
+        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
         raise RobotDescriptionError(str(path), f"cannot read YAML: {exc}") from exc
     if not isinstance(raw, dict):
         raise RobotDescriptionError(str(path), "top level must be a mapping")
+    return raw
+
+
+def load_sidecar(path: Path) -> LoadedSidecar:
+    """A URDF sidecar file with every optional field filled in (see `service.robots.sidecar`)."""
+    return fill_sidecar(_read_yaml(path), path.parent, path.name)
+
+
+def load_description(path: Path) -> RobotDescription:
+    """A DH robot file, or a URDF sidecar with its defaults filled in, validated."""
+    raw = _read_yaml(path)
+    if raw.get("convention") == "urdf" or "urdf" in raw:
+        return fill_sidecar(raw, path.parent, path.name).description
     try:
         return RobotDescription.model_validate(raw)
     except ValidationError as exc:
@@ -180,10 +183,22 @@ def load_description(path: Path) -> RobotDescription:
         raise RobotDescriptionError(str(path), problems) from exc
 
 
-def build_robot(desc: RobotDescription, yaml_dir: Path) -> Robot:
+def build_robot(desc: RobotDescription, yaml_dir: Path, sidecar: LoadedSidecar | None = None) -> Robot:
+    """The `Robot` of a description; a URDF is read relative to `yaml_dir` unless `sidecar` holds its bytes."""
+    warnings: tuple[str, ...] = ()
+    urdf_sha256 = None
     if desc.convention == "urdf":
-        model = build_urdf_model(desc, yaml_dir)
+        assert desc.urdf is not None
+        src = sidecar.urdf if sidecar is not None else read_urdf(urdf_path_for(desc.urdf, yaml_dir), desc.id)
+        model = build_urdf_model(desc, src)
         original_names = tuple(model.names[1:])
+        urdf_sha256 = src.sha256
+        in_force = JointLimitsInForce(
+            original_names, tuple(t == "prismatic" for t in _joint_types(model)),
+            np.asarray(model.lowerPositionLimit, dtype=float), np.asarray(model.upperPositionLimit, dtype=float),
+            np.asarray(model.velocityLimit, dtype=float), np.asarray(model.effortLimit, dtype=float),
+            overridden_fields(original_names, desc.limits))
+        warnings = tuple(placeholder_warnings(in_force))
     else:
         model, _ = build_dh_model(desc)
         assert desc.joints is not None
@@ -205,4 +220,7 @@ def build_robot(desc: RobotDescription, yaml_dir: Path) -> Robot:
         max_payload_kg=desc.payload.max_mass,
         source=desc.source,
         description=desc,
+        identity=description_identity(desc, urdf_sha256),
+        defaults=dict(sidecar.defaults) if sidecar is not None else {},
+        warnings=warnings,
     )

@@ -2,7 +2,9 @@
 
 A DH robot file (`convention: standard` or `modified`) describes the whole arm: one entry per joint with its DH
 row, limits and the inertial parameters of the link that joint moves. A URDF sidecar (`urdf: file.urdf`) only
-names the frames, the joints to use and the sensing mode; kinematics and inertias come from the URDF.
+names the frames, the joints to use and the sensing mode; kinematics and inertias come from the URDF. A sidecar
+needs only convention, urdf, flange_parent and sensing.mode: `service.robots.sidecar` fills in the rest before
+this schema validates it.
 
 Conventions (used by `service.robots.build`):
 - standard DH (Denavit-Hartenberg 1955, as in Spong): ^{i-1}T_i = Rz(theta_i + q_i) Tz(d_i) Tx(a_i) Rx(alpha_i);
@@ -117,6 +119,15 @@ class Reach(_Strict):
     wrist_joint: int = Field(ge=1)
 
 
+class JointLimits(_Strict):
+    """Override of one URDF joint's limits (rad or m, rad/s or m/s, N·m or N); unset values keep the URDF's."""
+
+    lower: float | None = None
+    upper: float | None = None
+    velocity: float | None = Field(default=None, gt=0.0, description="rad/s or m/s")
+    effort: float | None = Field(default=None, gt=0.0, description="N·m or N")
+
+
 class PayloadSpec(_Strict):
     max_mass: float = Field(ge=0.0, description="rated payload, kg")
 
@@ -134,6 +145,7 @@ class RobotDescription(_Strict):
     urdf_lock: dict[str, float] | None = Field(default=None, description="joint name -> locked position")
     base: FrameEntry = FrameEntry()
     flange_parent: str | None = Field(default=None, description="URDF only: frame the flange is attached to")
+    limits: dict[str, JointLimits] | None = Field(default=None, description="URDF only: joint name -> limit overrides")
     flange: FrameEntry = FrameEntry()
     tool: FrameEntry = FrameEntry()
     sensing: Sensing
@@ -146,6 +158,9 @@ class RobotDescription(_Strict):
         if self.convention == "urdf":
             if self.urdf is None:
                 raise ValueError("convention urdf needs the 'urdf' path")
+        elif self.limits is not None:
+            raise ValueError("limits overrides are for URDF sidecars; a DH file gives lower/upper/velocity/effort "
+                             "in each joint entry")
         elif not self.joints:
             raise ValueError(f"convention {self.convention} needs a non-empty 'joints' list")
         n = len(self.joints) if self.joints else len(self.urdf_joints or [])

@@ -5,12 +5,27 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import pinocchio as pin
 
 from service.robots.description import RobotDescription, Sensing
+
+
+def description_identity(description: RobotDescription, urdf_sha256: str | None) -> str:
+    """sha256 of what defines a robot: the description as parsed (defaults filled) plus the URDF's content.
+
+    For a URDF robot the `urdf` path is replaced by the sha256 of the URDF's bytes, so the identity follows the
+    content, never where the files lie or how they were named. A DH robot's identity is the sha256 of its parsed
+    description alone (canonical JSON, sorted keys).
+    """
+    payload = description.model_dump(mode="json")
+    if payload.get("limits") is None:
+        payload.pop("limits", None)  # absent overrides leave the identity of robots described before they existed
+    if urdf_sha256 is not None:
+        payload["urdf"] = {"sha256": urdf_sha256}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
 
 @dataclass(frozen=True)
@@ -78,6 +93,12 @@ class Robot:
     max_payload_kg: float
     source: str = field(repr=False)
     description: RobotDescription = field(repr=False)
+    #: `description_identity`: sha256 of the parsed description and the URDF's content (not of any path).
+    identity: str = ""
+    #: Fields a URDF sidecar left out, with the value they were given (dotted names, e.g. sensing.torque_sensors).
+    defaults: dict[str, Any] = field(default_factory=dict, repr=False)
+    #: Placeholder-limit warnings (e.g. a URDF's 1000 rad/s), each saying which sidecar override fixes it.
+    warnings: tuple[str, ...] = ()
 
     @property
     def dof(self) -> int:
@@ -139,9 +160,14 @@ class Robot:
         return np.all((q >= self.lower - tol) & (q <= self.upper + tol), axis=1)
 
     def fingerprint(self) -> str:
-        """sha256 of the description as parsed: bundles record it to refuse a model trained for another arm."""
-        payload = json.dumps(self.description.model_dump(mode="json"), sort_keys=True).encode()
-        return hashlib.sha256(payload).hexdigest()
+        """The robot's identity (sha256, see `description_identity`): bundles record it to refuse another arm."""
+        return self.identity or description_identity(self.description, None)
+
+    def limits(self) -> dict[str, dict[str, float]]:
+        """Joint limits in force, by joint name: lower/upper (rad or m), velocity (rad/s or m/s), effort (N·m or N)."""
+        lo, hi, vel, eff = self.lower, self.upper, self.velocity_limit, self.effort_limit
+        return {name: {"lower": float(lo[k]), "upper": float(hi[k]), "velocity": float(vel[k]),
+                       "effort": float(eff[k])} for k, name in enumerate(self.joint_names)}
 
     def summary(self) -> dict[str, object]:
         return {

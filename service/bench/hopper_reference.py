@@ -492,20 +492,26 @@ def main(argv: list[str] | None = None) -> int:
     if window is not None:
         ati_offset = raw.ati_force_n[window].mean(axis=0)
         later[window.stop + BIAS_GUARD:] = True
-        print(f"ATI offset from ticks {raw.tick[window.start]}..{raw.tick[window.stop - 1]} (no contact): "
-              f"{ati_offset[0]:+.3f} {ati_offset[1]:+.3f} {ati_offset[2]:+.3f} N; '-off' rows scored after it")
+        print(f"ATI offset, no-contact ticks {raw.tick[window.start]}..{raw.tick[window.stop - 1]}: "
+              f"{ati_offset[0]:+.3f} {ati_offset[1]:+.3f} {ati_offset[2]:+.3f} N")
+        print(f"'later' rows: ticks from {raw.tick[window.stop + BIAS_GUARD]} on; '-off': ATI less that offset")
     else:
         print("no no-contact window of the required length: no ATI offset fitted")
     print(f"contact: |F_ati| > {CONTACT_FORCE_N} N on {int(contact.sum())} of {len(raw)} ticks")
-    head = "        RMSE   bias  slope   corr"
-    print(f"{'method':<15}{'rows':<9}{'ATI':<5}{'n':>6}  {'-- z (vertical), N':<30}  {'-- x, N':<30}")
-    print(f"{'':<35}{head}{head}")
+    later_sets = [("later", later)]
+    if not np.array_equal(later, later & contact):
+        later_sets.append(("lat+cont", later & contact))
+    elif window is not None:
+        print("every 'later' tick is a contact tick")
+    head = "   RMSE   bias  slope   corr"  # 4 cells of 7 characters, as _row prints them
+    print(f"{'method':<15}{'rows':<9}{'ATI':<5}{'n':>6}  {'-- z (vertical), N':<30}  -- x, N")
+    print(f"{'':<35}  {head}  {head}")
     for name, est in estimates.items():
         subsets = [("all", np.ones(len(raw), bool)), ("contact", contact)]
         for rows, mask in subsets:
             print(_row(name, rows, "raw", score(est, raw.ati_force_n, mask)))
         if window is not None:
-            for rows, mask in (("later", later), ("lat+cont", later & contact)):
+            for rows, mask in later_sets:
                 print(_row(name, rows, "raw", score(est, raw.ati_force_n, mask)))
                 print(_row(name, rows, "-off", score(est, raw.ati_force_n - ati_offset, mask)))
     return 0

@@ -24,7 +24,8 @@ import orjson
 
 from service.api.errors import BatchTooLarge, InvalidField, InvalidJson, JointOutOfLimits
 from service.errors import JointCountMismatch, NonFiniteInput, ShapeError
-from service.estimators.base import FLAG_NAMES, JointInputs, WrenchEstimate
+from service.estimators.base import FLAG_NAMES, FLAG_NEAR_SINGULAR, JointInputs, WrenchEstimate
+from service.estimators.contact import ContactAnswer
 from service.physics.core import STANDARD_GRAVITY
 from service.robots.robot import Robot
 
@@ -37,7 +38,7 @@ JOINT_FIELDS = ("q", "qd", "qdd", "tau", "cur")
 VECTOR3_FIELDS = ("g", "load_com", "fap")
 #: Sensor channels that are not joint vectors: the wrist F/T reading [6] and the tendons [K] of a continuum robot.
 SENSOR_FIELDS = ("ft", "tendon_pos", "tendon_tension")
-REQUEST_FIELDS = frozenset({*JOINT_FIELDS, *VECTOR3_FIELDS, *SENSOR_FIELDS, "load_mass", "t", "version"})
+REQUEST_FIELDS = frozenset({*JOINT_FIELDS, *VECTOR3_FIELDS, *SENSOR_FIELDS, "load_mass", "t", "version", "contact"})
 ORJSON_NUMPY = orjson.OPT_SERIALIZE_NUMPY
 
 _flag_cache: dict[int, list[str]] = {}
@@ -365,14 +366,43 @@ def weak_directions(est: WrenchEstimate, ratio: float) -> list[list[list[float]]
     return out
 
 
+def contact_flags(flags: np.ndarray, contact: ContactAnswer | None) -> np.ndarray:
+    """The answer's flags with near_singular decided by the contact model's noise gain (N per N·m)."""
+    if contact is None:
+        return flags
+    return (flags & ~FLAG_NEAR_SINGULAR) | np.where(contact.near_singular, FLAG_NEAR_SINGULAR, 0)
+
+
+def out_of_range_channels(est: WrenchEstimate, i: int) -> list[str] | None:
+    """Names of the input channels of sample i outside the model's training envelope (None: no envelope)."""
+    mask = est.out_of_range
+    if mask is None:
+        return None
+    return [c for c, bad in zip(est.input_channels, mask[i], strict=False) if bad]
+
+
+def contact_sample(contact: ContactAnswer, i: int) -> dict[str, Any]:
+    """The contact part of one sample's answer: the components under a name that carries the frame."""
+    values = contact.row_values(i)
+    out: dict[str, Any] = {contact.spec.field_name: values, "observability": contact.observability(i)}
+    if contact.spec.model == "wrench":
+        out["wrench"] = values
+    return out
+
+
 def estimate_answer(est: WrenchEstimate, flags: np.ndarray, *, robot: str, version: str, kind: str, single: bool,
-                    weak_ratio: float) -> dict[str, Any]:
-    """The HTTP answer: arrays stay numpy (orjson writes them); one sample drops the batch axis."""
+                    weak_ratio: float, contact: ContactAnswer | None = None) -> dict[str, Any]:
+    """The HTTP answer: arrays stay numpy (orjson writes them); one sample drops the batch axis.
+
+    With a contact answer, the components are under its field name (wrench_flange, force_base, tau_ext; the
+    `wrench` key too for a wrench), null where the joints cannot observe them, with the observability report.
+    """
     cond = condition_numbers(est)
     weak = weak_directions(est, weak_ratio)
+    flags = contact_flags(flags, contact)
     names = [flag_names(int(b)) for b in flags]
     pick = (lambda a: None if a is None else a[0]) if single else (lambda a: a)
-    return {
+    answer: dict[str, Any] = {
         "robot": robot, "version": version, "kind": kind, "frame": est.frame, "n_samples": est.n_samples,
         "axes": ["f_x", "f_y", "f_z", "m_x", "m_y", "m_z"],
         "wrench": pick(est.wrench), "sigma": pick(est.sigma),
@@ -380,6 +410,27 @@ def estimate_answer(est: WrenchEstimate, flags: np.ndarray, *, robot: str, versi
         "singular_values": pick(est.singular_values), "weak_directions": pick(weak),
         "tau_ext": pick(est.tau_ext),
     }
+    n = est.n_samples
+    if est.dynamics_ignored is not None:
+        answer["dynamics_ignored_nm"] = pick(est.dynamics_ignored)
+    if est.out_of_range is not None:
+        rows = [out_of_range_channels(est, i) for i in range(n)]
+        answer["out_of_range_channels"] = rows[0] if single else rows
+    if contact is not None:
+        spec = contact.spec
+        rows_c = [contact_sample(contact, i) for i in range(n)]
+        answer["contact"] = spec.to_dict()
+        answer["frame"] = spec.axes
+        answer["components"] = list(contact.components)
+        if spec.model != "wrench":
+            del answer["wrench"]
+            if spec.model != "joint_torque":
+                answer["sigma"] = None
+        elif contact.sigma is None:
+            answer["sigma"] = None
+        for key in rows_c[0]:
+            answer[key] = rows_c[0][key] if single else [r[key] for r in rows_c]
+    return answer
 
 
 def finite_list(values: Any, n: int, what: str) -> list[float]:

@@ -38,6 +38,7 @@ from service.api.schemas import (
 from service.api.state import estimate_locked
 from service.errors import WrenchError
 from service.estimators.base import JointInputs, WrenchEstimate
+from service.estimators.contact import ContactAnswer, ContactSpec
 from service.estimators.jacobian import WEAK_DIRECTION_RATIO
 
 JSON = "application/json"
@@ -103,6 +104,26 @@ async def estimate_batch(bundle: Any, inputs: JointInputs, chunk: int) -> Wrench
         parts.append(session.step(part) if session is not None else estimate_locked(bundle, part))
         await asyncio.sleep(0)
     return WrenchEstimate.concat(parts)
+
+
+def request_contact(bundle: Any, value: Any) -> ContactSpec | None:
+    """The contact model of a request or hello: `value` over the bundle's default; None for a model without one."""
+    stage = getattr(bundle, "contact", None)
+    if stage is None:
+        if value is not None:
+            raise InvalidField("contact", f"the {bundle.manifest.kind} model of {bundle.robot_id} answers in its own "
+                                          "frame only; leave contact out")
+        return None
+    return ContactSpec.parse(value, stage.default)
+
+
+async def contact_batch(bundle: Any, est: WrenchEstimate, q: np.ndarray, spec: ContactSpec,
+                        chunk: int) -> ContactAnswer:
+    """The contact answer of a batch; a large one runs in a worker thread (the loop keeps serving streams)."""
+    stage = bundle.contact
+    if est.n_samples <= chunk:
+        return stage.answer(est, q, spec)
+    return await asyncio.to_thread(stage.answer, est, q, spec)
 
 
 def _version_entry(info: Any) -> dict[str, Any]:
@@ -198,14 +219,18 @@ def build_router(state: Any) -> APIRouter:
         kind = bundle.manifest.kind
         parsed = parse_request(obj, state.limits(bundle.robot), settings.joint_limit_policy, settings.max_batch,
                                channel_spec(bundle))
+        spec = request_contact(bundle, obj.get("contact"))
         t1 = time.perf_counter()
         est = await estimate_batch(bundle, parsed.inputs, settings.batch_chunk)
+        contact = None
+        if spec is not None:
+            contact = await contact_batch(bundle, est, parsed.inputs.q, spec, settings.batch_chunk)
         t2 = time.perf_counter()
         flags = est.flags | parsed.limit_flags
         if state.active_version(robot) != bundle.version:
             flags = flags | FLAG_STALE_MODEL
         answer = estimate_answer(est, flags, robot=robot, version=bundle.version, kind=kind, single=parsed.single,
-                                 weak_ratio=WEAK_DIRECTION_RATIO)
+                                 weak_ratio=WEAK_DIRECTION_RATIO, contact=contact)
         if "msgpack" in request.headers.get("accept", ""):
             response = Response(dumps_msgpack(_builtin(answer)), media_type=MSGPACK)
         else:

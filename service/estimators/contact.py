@@ -25,7 +25,9 @@ A = P diag(s) Q^T (s in m), the least-squares answer is x = Q diag(g) P^T tau_ex
   no part along these directions (|Q_null^T e_a| ~ 0); otherwise it is null with the reason - never a
   minimum-norm guess.
 - s_i < 1 / max_noise_gain (m): the direction is weak (near singular, flagged); only there may a damped
-  solve g_i = s_i / (s_i² + lambda²) (lambda in m) bound the error, at the price of a bias.
+  solve g_i = s_i / (s_i² + lambda²) (lambda in m) bound the error, at the price of a bias. A pose where the
+  joints see fewer directions than at a generic pose (`generic_rank`) is at a singularity and flagged too; a
+  direction unseen at every pose (a planar leg's sideways force) is the model's structure and is not.
 The noise gain of component a is |row a of the solve operator| (N per N·m; N·m per N·m for a moment).
 """
 
@@ -222,7 +224,7 @@ class ContactSolver:
         self.max_noise_gain = float(max_noise_gain)
         self.weak_m = 1.0 / self.max_noise_gain
         self.damping2 = float(damping_m) ** 2
-        self.length_m = float(length_m) if length_m is not None else _characteristic_length(robot)
+        self.length_m = float(length_m) if length_m is not None else characteristic_length(robot)
         self.model = robot.model.copy()
         self._local = threading.local()
         self.point_id = self._add_point_frame()
@@ -231,6 +233,7 @@ class ContactSolver:
         base = getattr(getattr(robot, "description", None), "base", None)
         self.R_world_base = (pin.rpy.rpyToMatrix(*base.rpy) if base is not None and spec.axes == "base"
                              else np.eye(3))
+        self.generic_rank = self.dof if spec.model == "joint_torque" else generic_rank(self._scaled_jacobian, robot)
         if spec.model == "joint_torque":
             self.components: tuple[str, ...] = tuple(f"tau_{k}" for k in range(1, self.dof + 1))
         elif spec.model == "wrench":
@@ -279,6 +282,12 @@ class ContactSolver:
                 out[i, 3:] = Rt @ J[3:]
         return out
 
+    def _scaled_jacobian(self, q: np.ndarray) -> np.ndarray:
+        J = self.jacobian(q)
+        if J.shape[1] == 6:
+            J[:, 3:] *= self.length_m
+        return J
+
     def solve(self, q: np.ndarray, tau_ext: np.ndarray) -> ContactAnswer:
         """The contact components for tau_ext [N, n] (N·m) at poses q [N, n]."""
         tau_ext = np.atleast_2d(np.asarray(tau_ext, dtype=float))
@@ -318,8 +327,9 @@ class ContactSolver:
         last = np.maximum(rank - 1, 0)
         weakest = Q[np.arange(N), :, last]
         weakest_gain = np.where(rank > 0, 1.0 / safe[np.arange(N), last], np.inf)
+        singular = weak.any(axis=1) | (rank < self.generic_rank)
         return ContactAnswer(self.spec, self.components, values, observable, rank, noise, weakest, weakest_gain,
-                             weak.any(axis=1), self.length_m)
+                             singular, self.length_m)
 
     def answer(self, est: Any, q: np.ndarray) -> ContactAnswer:
         """The contact answer of an estimate: from its tau_ext, or from its wrench through its own frame's J^T.
@@ -352,7 +362,27 @@ def _local_jacobian(model: pin.Model, data: pin.Data, q: np.ndarray, frame: str)
     return out
 
 
-def _characteristic_length(robot: Any) -> float:
+def generic_rank(solver_jacobian: Any, robot: Any, n_poses: int = 16, seed: int = 0) -> int:
+    """The rank J_c^T has at a generic pose: the most independent directions over random poses within the limits.
+
+    Fewer at a pose means a configuration singularity (flagged); the same everywhere is the contact model's
+    structure (a planar leg never sees a sideways force), answered as unobservable but not flagged.
+    """
+    rng = np.random.default_rng(seed)
+    lo = np.maximum(np.asarray(robot.model.lowerPositionLimit, dtype=float), -np.pi)
+    hi = np.minimum(np.asarray(robot.model.upperPositionLimit, dtype=float), np.pi)
+    q = rng.uniform(lo, hi, size=(n_poses, robot.dof))
+    J = solver_jacobian(q)
+    s = np.linalg.svd(J, compute_uv=False)
+    return int((s > np.maximum(RANK_TOLERANCE * s[:, :1], 1e-12)).sum(axis=1).max())
+
+
+def flange_rank(robot: Any) -> int:
+    """The generic rank of the flange's 6 x n Jacobian (6 for an arm with 6 joints or more, less for a planar one)."""
+    return ContactSolver(robot, ContactSpec()).generic_rank
+
+
+def characteristic_length(robot: Any) -> float:
     """L (m) that puts moments on the scale of forces (a moment of L·1 N counts like 1 N).
 
     The distance from the first joint to the tool point at the neutral pose, at least 0.1 m.

@@ -15,12 +15,14 @@ from typing import Any
 import numpy as np
 
 from service.estimators.base import FLAG_NEAR_SINGULAR, Estimator, JointInputs, WrenchEstimate
+from service.estimators.contact import DEFAULT_MAX_NOISE_GAIN, RANK_TOLERANCE, characteristic_length, flange_rank
 from service.estimators.gravity import GravityModel, NominalGravity, payload_wrench
 from service.estimators.uncertainty import ConformalIntervals
 from service.physics.core import STANDARD_GRAVITY, Physics, as_joint_batch, as_vector_batch
 from service.robots.robot import Robot
 
-#: Relative singular value of J (sigma_i / sigma_max) below which a wrench direction counts as unobservable.
+#: Relative singular value of J (sigma_i / sigma_max) below which the answers' `weak_directions` list a direction
+#: (a display threshold; near_singular is decided by the noise gain, see `near_singular`).
 WEAK_DIRECTION_RATIO = 0.05
 
 try:  # the gufunc np.linalg.svd(full_matrices=True) runs, without its ~5 µs of Python checks per call
@@ -58,19 +60,43 @@ def observability(J: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return U, s, Vt
 
 
+def near_singular(J: np.ndarray, length_m: float, max_noise_gain: float = DEFAULT_MAX_NOISE_GAIN,
+                  full_rank: int = 6) -> np.ndarray:
+    """Whether each pose of J [N, 6, n] (a point's Jacobian, rows v then w) is ill-conditioned, in physical units.
+
+    The moment rows are scaled by the length L (m): A = [J_v; L J_w], so every singular value s_i of A is a lever
+    arm (m) and 1 / s_i the noise gain of that wrench direction, in N of force error per N·m of joint-torque noise.
+    A pose is near-singular when a direction the joints do see (s_i above the rank tolerance) has a gain above
+    `max_noise_gain`, or when it sees fewer directions than `full_rank` (the rank at a generic pose: a
+    configuration singularity). Directions no joint sees at any pose (fewer joints than 6, a planar arm) are
+    structural, reported as unobservable by the contact model, not flagged. The rule of `service.estimators.contact`.
+    """
+    Js = np.array(J, dtype=float)
+    Js[:, 3:, :] *= length_m
+    with np.errstate(invalid="ignore", over="ignore"):
+        s = np.linalg.svd(Js, compute_uv=False)
+    seen = s > np.maximum(RANK_TOLERANCE * s[:, :1], 1e-12)
+    return (seen & (s < 1.0 / max_noise_gain)).any(axis=1) | (seen.sum(axis=1) < full_rank)
+
+
 class JacobianSolver:
     """The SVD-basis solve of J^T F = tau_ext shared by the static estimators, one formula for every batch size.
 
     For J [N, 6, n] = U S V^T: F = U diag(s / (s² + lambda²)) V^T tau_ext (lambda = 0: the pseudo-inverse; zero
-    gain where s = 0), flags FLAG_NEAR_SINGULAR where s_min / s_max < WEAK_DIRECTION_RATIO, and (with intervals)
+    gain where s = 0), flags FLAG_NEAR_SINGULAR where a direction's noise gain exceeds `max_noise_gain` N per N·m
+    (`near_singular`, moments scaled by `length_m`), and (with intervals)
     the calibrated half-widths scale_a · (0.5 + 0.5 · rho_a / rho_ref_a), rho_a = |row a of the damped pinv(J^T)|
     (`uncertainty.pinv_row_norms`, `ConformalIntervals.half_width`: the same operations, so the same numbers).
     Every operation is per row (element-wise ufuncs and the same einsum contractions), so a sample answers the
     same numbers alone or inside a batch.
     """
 
-    def __init__(self, dof: int, damping: float = 0.0, intervals: ConformalIntervals | None = None):
+    def __init__(self, dof: int, damping: float = 0.0, intervals: ConformalIntervals | None = None, *,
+                 length_m: float = 1.0, max_noise_gain: float = DEFAULT_MAX_NOISE_GAIN, full_rank: int | None = None):
         self.dof = int(dof)
+        self.full_rank = min(6, self.dof) if full_rank is None else int(full_rank)
+        self.length_m = float(length_m)
+        self.max_noise_gain = float(max_noise_gain)
         self.k = min(6, self.dof)
         self.damping2 = float(damping) ** 2
         self.intervals = intervals
@@ -87,14 +113,14 @@ class JacobianSolver:
         proj = np.einsum("nij,nj->ni", Vt[:, :k, :], tau_ext)  # V^T tau_ext, first k components
         gain = self._gain(s[:, :k])
         F = np.einsum("nij,nj->ni", U if k == 6 else U[:, :, :k], gain * proj)
-        return F, s, U, self._flags(s), self._sigma(U, gain)
+        return F, s, U, self._flags(J), self._sigma(U, gain)
 
     def observe(self, J: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         """The observability report alone: (s [N, 6], U [N, 6, 6], flags [N] int64, sigma or None)."""
         U, s, _Vt = svd_full(J)
         s = self._padded(s)
         gain = self._gain(s[:, :self.k]) if self.intervals is not None else None
-        return s, U, self._flags(s), self._sigma(U, gain)
+        return s, U, self._flags(J), self._sigma(U, gain)
 
     def _gain(self, sk: np.ndarray) -> np.ndarray:
         """s / (s² + lambda²), 0 where s = 0 (the same value either branch computes)."""
@@ -113,15 +139,9 @@ class JacobianSolver:
             return np.concatenate([s, np.zeros((s.shape[0], 6 - self.k))], axis=1)
         return s
 
-    @staticmethod
-    def _flags(s: np.ndarray) -> np.ndarray:
-        # s is in descending order (LAPACK's), so the smallest ratio s_i / s_max is the last one. One sample: the
-        # same IEEE division and comparison on Python floats, without three small-array operations.
-        if s.shape[0] == 1:
-            weak = float(s[0, -1]) / max(float(s[0, 0]), 1e-300) < WEAK_DIRECTION_RATIO
-            return np.array([FLAG_NEAR_SINGULAR if weak else 0], dtype=np.int64)
-        weak_rows = s[:, -1] / np.maximum(s[:, 0], 1e-300) < WEAK_DIRECTION_RATIO
-        return weak_rows.astype(np.int64) * FLAG_NEAR_SINGULAR
+    def _flags(self, J: np.ndarray) -> np.ndarray:
+        weak = near_singular(J, self.length_m, self.max_noise_gain, self.full_rank)
+        return weak.astype(np.int64) * FLAG_NEAR_SINGULAR
 
     def _sigma(self, U: np.ndarray, gain: np.ndarray | None) -> np.ndarray | None:
         if self.intervals is None or gain is None:
@@ -167,7 +187,8 @@ class JacobianEstimator(Estimator):
         self.gravity = gravity or NominalGravity(robot)
         self.damping = float(damping)
         self.intervals = intervals
-        self.solver = JacobianSolver(robot.dof, self.damping, intervals)
+        self.solver = JacobianSolver(robot.dof, self.damping, intervals, length_m=characteristic_length(robot),
+                                     full_rank=flange_rank(robot))
         # The nominal model of this robot: g(q) and J from one pass over the estimator's own Pinocchio copy.
         self._fused = type(self.gravity) is NominalGravity and self.gravity.robot is robot
 

@@ -123,7 +123,7 @@ INF_BATCH = json.dumps({"q": [Q, Q], "tau": [TAU, [1, 2, 3, float("inf"), 5, 6, 
     ({"q": [Q, Q[:3]], "tau": TAU}, 422, "invalid_field", "q: rows of different lengths"),
     ({"q": Q, "tau": TAU, "load_mass": -1}, 422, "invalid_field", "load_mass: must be >= 0"),
     ({"q": Q, "tau": TAU, "gravity": [0, 0, -9.81]}, 422, "invalid_field",
-     "gravity: unknown field; known: cur, fap, ft, g, load_com, load_mass, q, qd, qdd, t, tau, tendon_pos, "
+     "gravity: unknown field; known: contact, cur, fap, ft, g, load_com, load_mass, q, qd, qdd, t, tau, tendon_pos, "
      "tendon_tension, version"),
     ([1, 2, 3], 422, "invalid_field", "body: expected an object with q, tau or cur, ...; got list"),
     ("{not json", 400, "invalid_json", (

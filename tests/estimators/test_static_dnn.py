@@ -8,8 +8,9 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 from service.estimators.base import FLAG_NEAR_SINGULAR, FLAG_OUT_OF_RANGE, JointInputs
+from service.estimators.contact import DEFAULT_MAX_NOISE_GAIN, characteristic_length
 from service.estimators.gravity import NominalGravity, PointMassGravity, payload_torque
-from service.estimators.jacobian import WEAK_DIRECTION_RATIO, observability
+from service.estimators.jacobian import observability
 from service.estimators.static_dnn import BundleMismatch, StaticDNNEstimator, from_manifest, point_mass_torque
 from service.estimators.uncertainty import ConformalIntervals, pinv_row_norms
 from service.physics.core import Physics
@@ -109,7 +110,11 @@ def test_estimate_equals_the_manual_numpy_pipeline(iiwa, parts, estimator, load)
     np.testing.assert_allclose(est.singular_values, s, atol=1e-9)
     np.testing.assert_allclose(np.abs(est.weak_directions), np.abs(U), atol=1e-9)
     np.testing.assert_allclose(est.sigma, parts["intervals"].half_width(pinv_row_norms(U, s)), rtol=1e-9)
-    weak = (s / s[:, :1]).min(axis=1) < WEAK_DIRECTION_RATIO
+    # near-singular by the noise gain in N per N·m (moments scaled by the robot's length), not by s_min / s_max
+    Js = phys.jacobian(inp.q)
+    Js[:, 3:] *= characteristic_length(iiwa)
+    lever_m = np.linalg.svd(Js, compute_uv=False)
+    weak = (lever_m < 1.0 / DEFAULT_MAX_NOISE_GAIN).any(axis=1)
     np.testing.assert_array_equal((est.flags & FLAG_NEAR_SINGULAR) > 0, weak)
     # A batch and its rows one at a time agree (buffers reused across calls do not leak between them).
     for i in range(3):

@@ -5,7 +5,8 @@ format is a table (Parquet, or CSV with the same header) whose columns are fixed
 
 - `t` (s, strictly increasing within an episode), `episode` (integer, optional: defaults to 0),
 - `q_1..q_n` joint positions (rad, or m for a prismatic joint), `qd_1..qd_n` (rad/s or m/s, optional: derived
-  with `numpy.gradient` per episode when absent), `qdd_1..qdd_n` (rad/s² or m/s², optional, never derived),
+  from q per episode when absent, `service.physics.derivatives`), `qdd_1..qdd_n` (rad/s² or m/s², optional:
+  `derive_missing` derives it from q on request),
 - `tau_1..tau_n` measured joint torques (N·m, or N for a prismatic joint), what the actuators exert, and/or
   `cur_1..cur_n` motor currents (A); at least one of the two unless `tendon_tension_k` columns are present,
 - `g_x, g_y, g_z` gravity acceleration in the base frame (m/s², optional: level base (0, 0, -9.80665)),
@@ -21,8 +22,9 @@ format is a table (Parquet, or CSV with the same header) whose columns are fixed
 
 File metadata (Parquet schema metadata key b"wrench", or `# key: value` comment lines leading a CSV) is JSON
 with `format_version` (1), `robot`, `units` (column -> unit), `source`, and optionally `effects`, `scenario`,
-`derived` (channels the writer derived or defaulted), `wrench_frame` (axes of the f_*/m_* columns in the file)
-and `wrench_source_frame` (the frame the ground truth was given in before conversion). See docs/recordings.md.
+`derived` (channels the writer derived or defaulted), `derivation` (how qd/qdd were derived),
+`wrench_frame` (axes of the f_*/m_* columns in the file) and `wrench_source_frame` (the frame the ground truth
+was given in before conversion). See docs/recordings.md.
 """
 
 from __future__ import annotations
@@ -52,10 +54,10 @@ METADATA_KEY = b"wrench"
 LEVEL_BASE_GRAVITY = (0.0, 0.0, -9.80665)
 
 #: Channels the loader may derive or default; `Recording.derived` holds a subset of these.
-DERIVABLE_CHANNELS = frozenset({"qd", "gravity", "episode"})
+DERIVABLE_CHANNELS = frozenset({"qd", "qdd", "gravity", "episode"})
 
 _META_KEYS = ("format_version", "robot", "source", "units", "effects", "scenario", "derived", "wrench_frame",
-              "wrench_source_frame")
+              "wrench_source_frame", "derivation")
 #: Frames the ground-truth wrench may be given in besides a named frame of the robot's model (see
 #: `_wrench_to_flange`); the column suffixes f_x_<frame> .. m_z_<frame> name one of these.
 WRENCH_FRAMES = ("flange", "tool", "base", "world")
@@ -162,7 +164,8 @@ class Recording:
     cur [N, n] A; gravity [N, 3] m/s² in the base frame; load_mass [N] kg; load_com [N, 3] m, flange frame;
     wrench [N, 6] (f, m) in N, N·m, exerted by the environment on the robot at the flange, flange axes;
     ft [N, 6] F/T sensor reading, sensor frame; tendon_pos, tendon_tension [N, K]; extra: x_* columns [N].
-    `derived` names the channels the loader derived or defaulted (subset of {"qd", "gravity", "episode"}).
+    `derived` names the channels the loader derived or defaulted (subset of {"qd", "qdd", "gravity", "episode"});
+    `derivation` describes how qd/qdd were derived from q (`DerivationInfo.to_dict()`), None if neither was.
     `wrench_source_frame` is the frame the ground-truth wrench was given in ("flange", "tool", "base", "world" or
     a frame of the robot's model); `wrench` itself is always at the flange, flange axes.
     Build one with `Recording.from_arrays` or `load_recording`, which validate; the constructor checks
@@ -191,6 +194,7 @@ class Recording:
     scenario: Any = None
     derived: frozenset[str] = frozenset()
     wrench_source_frame: str = "flange"
+    derivation: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         n = self.t.shape[0] if self.t.ndim == 1 else -1
@@ -224,6 +228,8 @@ class Recording:
         object.__setattr__(self, "extra", MappingProxyType(extra))
         object.__setattr__(self, "units", MappingProxyType(dict(self.units)))
         object.__setattr__(self, "derived", frozenset(self.derived))
+        if self.derivation is not None:
+            object.__setattr__(self, "derivation", MappingProxyType(dict(self.derivation)))
         if not self.derived <= DERIVABLE_CHANNELS:
             raise RecordingError("<recording>", None, f"derived {sorted(self.derived)} not within "
                                                       f"{sorted(DERIVABLE_CHANNELS)}")
@@ -276,6 +282,7 @@ class Recording:
         validate_robot: bool = True,
         path: str = "<arrays>",
         wrench_frame: str = "flange",
+        derivation: Mapping[str, Any] | None = None,
     ) -> Recording:
         """Build a recording from arrays, validated exactly as `load_recording` validates a file.
 
@@ -284,7 +291,8 @@ class Recording:
         derived per episode, absent gravity defaults to a level base, absent episode to 0, each then listed
         in `derived`.
         `robot` is an id (resolved with `service.robots.get_robot` when `validate_robot`) or a Robot object.
-        `derived` lists channels the caller itself derived. `path` names the origin in error messages.
+        `derived` lists channels the caller itself derived (`derivation` says how, as `DerivationInfo.to_dict()`).
+        `path` names the origin in error messages.
         `wrench_frame` says in which frame `wrench` is given (see `load_recording`); it is converted to the flange.
         """
         columns: dict[str, np.ndarray] = {"t": _as_1d(path, "t", t)}
@@ -320,7 +328,8 @@ class Recording:
         robot_id = robot if isinstance(robot, str) else robot.id
         resolved = None if isinstance(robot, str) else robot
         meta = _Meta(robot=robot_id, source=source, units=dict(units or {}), effects=effects,
-                     scenario=scenario, derived=frozenset(derived), wrench_frame=wrench_frame)
+                     scenario=scenario, derived=frozenset(derived), wrench_frame=wrench_frame,
+                     derivation=None if derivation is None else dict(derivation))
         return _build(columns, meta, path=path, robot=resolved, validate_robot=validate_robot)
 
     def to_columns(self) -> dict[str, np.ndarray]:
@@ -452,8 +461,43 @@ def concat(
             changes[f.name] = np.concatenate([getattr(rec, f.name) for rec in recordings])
     changes["extra"] = {name: np.concatenate([rec.extra[name] for rec in recordings]) for name in first.extra}
     changes["derived"] = frozenset().union(*(rec.derived for rec in recordings))
+    derivations = [None if rec.derivation is None else dict(rec.derivation) for rec in recordings]
+    if any(d != derivations[0] for d in derivations):  # one entry per input, in order, when they differ
+        changes["derivation"] = {"parts": derivations}
     _check_time_and_episodes(where, changes["t"], changes["episode"])
     return dataclasses.replace(first, source=source, effects=effects, scenario=scenario, **changes)
+
+
+def derive_missing(rec: Recording, channels: Iterable[str] = ("qd", "qdd"), *,
+                   cutoff_hz: float | None = None) -> Recording:
+    """The recording with the joint velocities qd (rad/s) / accelerations qdd (rad/s²) it lacks, derived from q.
+
+    `service.physics.derivatives.derive_offline` (zero-phase Butterworth low-pass of q per episode, central
+    differences; cut-off `cutoff_hz`, default min(0.1 × sample rate, 50 Hz)). Recorded channels are never
+    replaced: a channel is derived when the recording has no column for it. Channels derived before (listed in
+    `derived`, e.g. qd filled by the loader) are derived again in the same pass, so that one `derivation` record
+    (method, cut-off, order, delay) describes every derived channel; `save_recording` writes it into the file's
+    metadata. Returns `rec` itself when nothing is missing and no cut-off is asked for. Raises RecordingError
+    naming the column and the problem (a single-sample episode, a gap in t).
+    """
+    from service.physics.derivatives import CHANNELS, DerivativeError, derive_offline
+
+    wanted = set(channels)
+    if not wanted <= set(CHANNELS):
+        raise RecordingError("<recording>", None, f"derive_missing channels {sorted(wanted)}: choose among "
+                                                  f"{', '.join(CHANNELS)}")
+    missing = {c for c in wanted if getattr(rec, c) is None}
+    before = {c for c in CHANNELS if c in rec.derived}
+    if not missing and (cutoff_hz is None or not wanted & before):
+        return rec
+    todo = missing | before
+    try:
+        result = derive_offline(rec.t, rec.q, episode=rec.episode, cutoff_hz=cutoff_hz, channels=todo)
+    except DerivativeError as err:
+        column = "t" if err.channel == "t" else f"{sorted(todo)[-1]}_1"
+        raise RecordingError(f"<{rec.robot} recording>", column, err.problem) from None
+    changes: dict[str, Any] = {c: getattr(result, c) for c in todo}
+    return dataclasses.replace(rec, derived=rec.derived | todo, derivation=result.info.to_dict(), **changes)
 
 
 # -----------------------------------------------------------------------------------------------------------
@@ -484,6 +528,8 @@ def save_recording(rec: Recording, path: str | Path) -> Path:
         meta["scenario"] = rec.scenario
     if rec.wrench_source_frame != "flange":
         meta["wrench_source_frame"] = rec.wrench_source_frame  # history only: the columns are in flange axes
+    if rec.derivation is not None:
+        meta["derivation"] = dict(rec.derivation)
     try:
         meta_json = json.dumps(meta, ensure_ascii=False)
     except TypeError as err:
@@ -505,6 +551,8 @@ def save_recording(rec: Recording, path: str | Path) -> Path:
     lines.append(f"# derived: {', '.join(sorted(rec.derived))}")
     if rec.wrench_source_frame != "flange":
         lines.append(f"# wrench_source_frame: {rec.wrench_source_frame}")
+    if rec.derivation is not None:
+        lines.append(f"# derivation: {json.dumps(dict(rec.derivation), ensure_ascii=False)}")
     lines.append(",".join(columns))
     body = io.BytesIO()
     # Arrow writes the shortest decimal that reads back as the same float64: CSV round-trips exactly too.
@@ -615,6 +663,11 @@ def _read_csv(path: Path) -> tuple[pa.Table, dict[str, Any]]:
                 meta[key] = value  # a bare word is a scenario name
         elif key == "derived":
             meta[key] = [name.strip() for name in value.split(",") if name.strip()]
+        elif key == "derivation":
+            try:
+                meta[key] = json.loads(value)
+            except json.JSONDecodeError as err:
+                raise RecordingError(where, None, f"derivation must be a JSON object: {err}") from None
         else:
             meta[key] = value
     try:
@@ -637,6 +690,7 @@ class _Meta:
     derived: frozenset[str] = frozenset()
     wrench_frame: str | None = None
     wrench_source_frame: str | None = None
+    derivation: dict[str, Any] | None = None
 
 
 def _parse_meta(where: str, meta: Mapping[str, Any]) -> _Meta:
@@ -660,9 +714,13 @@ def _parse_meta(where: str, meta: Mapping[str, Any]) -> _Meta:
     if not isinstance(derived, list) or not set(derived) <= DERIVABLE_CHANNELS:
         raise RecordingError(where, None, f"metadata 'derived' {derived!r} must list channels among "
                                           f"{sorted(DERIVABLE_CHANNELS)}")
+    derivation = meta.get("derivation")
+    if derivation is not None and not isinstance(derivation, dict):
+        raise RecordingError(where, None, f"metadata 'derivation' must be a JSON object, got {derivation!r}")
     return _Meta(robot=meta.get("robot"), source=meta.get("source") or "", units=dict(units),
                  effects=meta.get("effects"), scenario=meta.get("scenario"), derived=frozenset(derived),
-                 wrench_frame=meta.get("wrench_frame"), wrench_source_frame=meta.get("wrench_source_frame"))
+                 wrench_frame=meta.get("wrench_frame"), wrench_source_frame=meta.get("wrench_source_frame"),
+                 derivation=derivation)
 
 
 def _columns_from_table(where: str, table: pa.Table) -> dict[str, np.ndarray]:
@@ -834,20 +892,20 @@ def _check_units(where: str, given: Mapping[str, str], columns: Iterable[str],
     return units
 
 
-def _derive_velocity(where: str, t: np.ndarray, q: np.ndarray, episode: np.ndarray) -> np.ndarray:
-    """Joint velocity qd = dq/dt (rad/s or m/s) by numpy.gradient over t within each episode.
+def _derive_velocity(where: str, t: np.ndarray, q: np.ndarray, episode: np.ndarray
+                     ) -> tuple[np.ndarray, dict[str, Any]]:
+    """Joint velocity qd = dq/dt (rad/s or m/s) per episode and its derivation record.
 
-    Second-order differences in the interior and at the episode ends (first order for a 2-sample episode).
+    `service.physics.derivatives.derive_offline`: zero-phase Butterworth low-pass of q, central differences.
     """
-    qd = np.empty_like(q)
-    for start, stop in _episode_blocks(episode):
-        count = stop - start
-        if count < 2:
-            problem = (f"qd_ columns absent and episode {int(episode[start])} has a single sample "
-                       f"(row {start}): cannot derive velocities; give qd_ columns")
-            raise RecordingError(where, "qd_1", problem)
-        qd[start:stop] = np.gradient(q[start:stop], t[start:stop], axis=0, edge_order=2 if count >= 3 else 1)
-    return qd
+    from service.physics.derivatives import DerivativeError, derive_offline
+
+    try:
+        result = derive_offline(t, q, episode=episode, channels=("qd",))
+    except DerivativeError as err:
+        raise RecordingError(where, "t" if err.channel == "t" else "qd_1", err.problem) from None
+    assert result.qd is not None
+    return result.qd, result.info.to_dict()
 
 
 def _build(columns: Mapping[str, np.ndarray], meta: _Meta, *, path: str, robot: RobotLike | None,
@@ -931,8 +989,9 @@ def _build(columns: Mapping[str, np.ndarray], meta: _Meta, *, path: str, robot: 
     q = stack(groups["q"])
     assert q is not None
     qd = stack(groups["qd"])
+    derivation = meta.derivation
     if qd is None:
-        qd = _derive_velocity(where, t, q, episode)
+        qd, derivation = _derive_velocity(where, t, q, episode)
         derived.add("qd")
     gravity = stack(list(_FIXED_GROUPS["gravity"])) if "g_x" in columns else None
     if gravity is None:
@@ -989,6 +1048,7 @@ def _build(columns: Mapping[str, np.ndarray], meta: _Meta, *, path: str, robot: 
         scenario=meta.scenario,
         derived=frozenset(derived),
         wrench_source_frame=source_frame,
+        derivation=derivation,
     )
 
 

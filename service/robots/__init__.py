@@ -8,6 +8,7 @@ the same files named by a relative path, an absolute path, the URDF or its sidec
 from __future__ import annotations
 
 import hashlib
+import logging
 import threading
 from pathlib import Path
 
@@ -29,6 +30,7 @@ _by_identity: dict[str, Robot] = {}
 _by_content: dict[tuple[str, str, str], str] = {}
 #: shipped id -> Robot (shipped files do not change while the process runs).
 _shipped: dict[str, Robot] = {}
+_log = logging.getLogger(__name__)
 
 
 def list_robot_ids() -> list[str]:
@@ -71,7 +73,10 @@ def _load(path: Path) -> Robot:
             desc = load_description(path)
             identity = description_identity(desc, None)
             robot = _by_identity.get(identity) or build_robot(desc, path.parent)
-        _by_identity.setdefault(identity, robot)
+        if identity not in _by_identity:
+            _by_identity[identity] = robot
+            for warning in robot.warnings:  # once per robot, not per call
+                _log.warning("robot %s (%s): %s", robot.id, path, warning)
         _by_content[key] = identity
         return _by_identity[identity]
 

@@ -26,10 +26,15 @@ from typing import Any
 LOOPBACK = "127.0.0.1"
 
 
-async def _sleep_until(loop: asyncio.AbstractEventLoop, due: float) -> None:
-    """Sleep until the loop's clock reaches `due` (timers of millisecond resolution may fire a little early)."""
+async def _sleep_until(due: float) -> None:
+    """Sleep until time.monotonic() reaches `due`.
+
+    Not the loop's clock: uvloop's is libuv's millisecond clock, up to 1 ms behind time.monotonic(), so a delay
+    measured on it leaves up to 1 ms early and a client's round trip could come out below the delay. Timers of
+    millisecond resolution may also fire a little early: hence the loop.
+    """
     while True:
-        wait = due - loop.time()
+        wait = due - time.monotonic()
         if wait <= 0:
             return
         await asyncio.sleep(wait + 0.0002)
@@ -56,8 +61,7 @@ class DelayedApp:
             return
         if scope["type"] == "http":
             if not scope.get("path", "").startswith(("/healthz", "/readyz")):
-                loop = asyncio.get_running_loop()
-                await _sleep_until(loop, loop.time() + self.delay_s)
+                await _sleep_until(time.monotonic() + self.delay_s)
             await self.app(scope, receive, send)
             return
         line: asyncio.Queue[tuple[float, dict[str, Any]] | None] = asyncio.Queue()
@@ -69,12 +73,12 @@ class DelayedApp:
                 if item is None:
                     return
                 due, msg = item
-                await _sleep_until(loop, due)
+                await _sleep_until(due)
                 await send(msg)
 
         async def delayed_send(msg: dict[str, Any]) -> None:
             if msg["type"] in ("websocket.send", "websocket.close"):
-                await line.put((loop.time() + self.delay_s, msg))
+                await line.put((time.monotonic() + self.delay_s, msg))
             else:
                 await send(msg)
 

@@ -359,6 +359,8 @@ class AsyncStream:
         try:
             async for data in ws:
                 t = now()
+                if self._ws is not ws:  # given up after a failed send: what it still had buffered would
+                    return  # be answered without send times and would close the open gap as if resumed
                 msg = loads(data)
                 typ = msg.get("type") if isinstance(msg, dict) else None
                 if typ == "answer":

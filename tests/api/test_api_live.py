@@ -22,6 +22,16 @@ from service.estimators.base import JointInputs
 Q = [0.3, 0.6, -0.4, -1.2, 0.5, 0.8, 0.1]
 TAU = [1.0, -20.0, 2.0, 6.0, -5.0, 1.5, 0.2]
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
+#: Bounds a failure only: the waits below return as soon as what they wait for is there.
+WAIT_S = 120.0
+
+
+def wait_for(what: str, condition, timeout_s: float = WAIT_S) -> None:
+    """Poll `condition` until it holds; fail after timeout_s."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, f"not within {timeout_s:g} s: {what}"
+        time.sleep(0.02)
 
 
 @pytest.fixture
@@ -31,10 +41,8 @@ def live(settings, registry):
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, **UVICORN, log_level="warning"))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
-    deadline = time.monotonic() + 20
-    while not server.started:
-        assert time.monotonic() < deadline and thread.is_alive(), "server did not start"
-        time.sleep(0.02)
+    wait_for("the server started", lambda: server.started or not thread.is_alive())
+    assert server.started, "the server thread ended without starting"
     port = server.servers[0].sockets[0].getsockname()[1]
     channel = grpc.insecure_channel(f"127.0.0.1:{app.state.wrench.grpc_port}")
     yield SimpleNamespace(url=f"http://127.0.0.1:{port}", ws=f"ws://127.0.0.1:{port}", app=app,
@@ -88,7 +96,7 @@ def test_grpc_stream_session(live):
         yield pb.StreamRequest(tare=pb.Tare())
         yield pb.StreamRequest(sample=pb.Sample(seq=4, q=Q, tau=TAU))
 
-    out = list(live.stub.Stream(requests(), timeout=20))
+    out = list(live.stub.Stream(requests(), timeout=WAIT_S))
     kinds = [m.WhichOneof("msg") for m in out]
     assert kinds == ["session", "answer", "error", "ack", "answer", "ack", "answer"]
     assert out[0].session.version == "pfem-1" and out[0].session.dof == 7
@@ -104,18 +112,22 @@ def test_grpc_bad_hello(live):
         yield pb.StreamRequest(hello=pb.Hello(robot="iiwa7", version="nope-1"))
 
     with pytest.raises(grpc.RpcError) as exc:
-        list(live.stub.Stream(requests(), timeout=10))
+        list(live.stub.Stream(requests(), timeout=WAIT_S))
     assert exc.value.code() == grpc.StatusCode.NOT_FOUND
 
 
 def test_hot_reload_under_load_fails_no_request(live, tmp_path):
-    """Clients keep estimating while versions are uploaded, activated, rolled back and the registry reloaded."""
+    """Clients keep estimating while versions are uploaded, activated, rolled back and the registry reloaded.
+
+    After each change the test waits until a client's answer comes from the newly active version (so every
+    version serves some requests, however slow the machine), never for a fixed time.
+    """
     stop = threading.Event()
     results: list[tuple[int, str]] = []
     lock = threading.Lock()
 
     def hammer():
-        with httpx.Client(base_url=live.url, timeout=10) as c:
+        with httpx.Client(base_url=live.url, timeout=WAIT_S) as c:
             while not stop.is_set():
                 r = c.post("/v1/robots/iiwa7/wrench", json={"q": [Q] * 20, "tau": [TAU] * 20})
                 with lock:
@@ -124,25 +136,32 @@ def test_hot_reload_under_load_fails_no_request(live, tmp_path):
     threads = [threading.Thread(target=hammer) for _ in range(3)]
     for t in threads:
         t.start()
+    def served_after(version: str, start: int) -> bool:
+        with lock:
+            return any(v == version for _, v in results[start:]) or any(code != 200 for code, _ in results)
+
     try:
-        with httpx.Client(base_url=live.url, headers=AUTH, timeout=30) as admin:
+        with httpx.Client(base_url=live.url, headers=AUTH, timeout=WAIT_S) as admin:
+            wait_for("an answer of pfem-1", lambda: served_after("pfem-1", 0))
             for i in range(3):
-                tar = bundle_tar(tmp_path / f"s{i}", "iiwa7", f"dls-{10 + i}", 0.1 * (i + 1))
-                assert admin.put(f"/v1/robots/iiwa7/models/dls-{10 + i}", content=tar).status_code == 201
-                assert admin.post(f"/v1/robots/iiwa7/models/dls-{10 + i}/activate").status_code == 200
+                version = f"dls-{10 + i}"
+                tar = bundle_tar(tmp_path / f"s{i}", "iiwa7", version, 0.1 * (i + 1))
+                assert admin.put(f"/v1/robots/iiwa7/models/{version}", content=tar).status_code == 201
+                assert admin.post(f"/v1/robots/iiwa7/models/{version}/activate").status_code == 200
                 assert admin.post("/v1/registry/reload").status_code == 200
-                time.sleep(0.05)
-            assert admin.post("/v1/robots/iiwa7/rollback").status_code == 200
-            time.sleep(0.1)
+                start = len(results)
+                wait_for(f"an answer of {version}", lambda v=version, n=start: served_after(v, n))
+            r = admin.post("/v1/robots/iiwa7/rollback")
+            assert r.status_code == 200 and r.json()["active"] == "dls-11", r.text
+            start = len(results)
+            wait_for("an answer of dls-11 after the rollback", lambda: served_after("dls-11", start))
     finally:
         stop.set()
         for t in threads:
-            t.join(10)
-    assert len(results) > 20
+            t.join(WAIT_S)
     failed = [r for r in results if r[0] != 200]
     assert not failed, failed[:3]
-    assert {v for _, v in results} <= {"pfem-1", "dls-10", "dls-11", "dls-12"}
-    assert len({v for _, v in results}) >= 2
+    assert {v for _, v in results} == {"pfem-1", "dls-10", "dls-11", "dls-12"}
 
 
 def test_real_websocket_session(live):
@@ -152,13 +171,11 @@ def test_real_websocket_session(live):
 
     with connect(f"{live.ws}/v1/robots/iiwa7/stream") as ws:
         ws.send(json.dumps({"type": "hello", "rate_hz": 1000}))
-        assert json.loads(ws.recv(timeout=10))["type"] == "session"
+        assert json.loads(ws.recv(timeout=WAIT_S))["type"] == "session"
         for i in range(200):  # pipelined: send all, then read all
             ws.send(json.dumps({"seq": i, "q": Q, "tau": TAU}))
-        answers = [json.loads(ws.recv(timeout=10)) for _ in range(200)]
+        answers = [json.loads(ws.recv(timeout=WAIT_S)) for _ in range(200)]
     assert [a["seq"] for a in answers] == list(range(200))
     assert all(a["dropped"] == 0 for a in answers)
-    deadline = time.monotonic() + 5
-    while 'wrench_active_sessions{transport="websocket"} 0.0' not in httpx.get(f"{live.url}/metrics").text:
-        assert time.monotonic() < deadline, "the session was not closed"
-        time.sleep(0.05)
+    wait_for("the session closed", lambda: 'wrench_active_sessions{transport="websocket"} 0.0' in httpx.get(
+        f"{live.url}/metrics", timeout=WAIT_S).text)

@@ -510,7 +510,7 @@ def sensor_grpc(sensor_registry):
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, **UVICORN, log_level="warning"))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
-    deadline = time.monotonic() + 20
+    deadline = time.monotonic() + 120  # bounds a failure only: returns once the server has started
     while not server.started:
         assert time.monotonic() < deadline and thread.is_alive(), "server did not start"
         time.sleep(0.02)
@@ -540,7 +540,7 @@ def test_grpc_carries_the_sensor_channels(sensor_grpc, tendon_recording):
             yield pb.StreamRequest(sample=pb.Sample(seq=i, tendon_pos=pos[i], tendon_tension=ten[i]))
         yield pb.StreamRequest(sample=pb.Sample(seq=n, tendon_pos=pos[0][:3], tendon_tension=ten[0]))
 
-    out = list(stub.Stream(continuum_requests(), timeout=30))
+    out = list(stub.Stream(continuum_requests(), timeout=120))
     assert out[0].session.kind == "sequence" and list(out[0].session.channels) == ["tendon_pos", "tendon_tension"]
     answers = [m.answer for m in out[1:-1]]
     np.testing.assert_allclose(np.array([a.wrench for a in answers]), offline.wrench, rtol=0, atol=1e-12)
@@ -562,7 +562,7 @@ def test_grpc_carries_the_sensor_channels(sensor_grpc, tendon_recording):
         for i in range(5):
             yield pb.StreamRequest(sample=pb.Sample(seq=i, q=q[i], ft=ft[i]))
 
-    out = list(stub.Stream(lwr4_requests(), timeout=30))
+    out = list(stub.Stream(lwr4_requests(), timeout=120))
     assert list(out[0].session.channels) == ["q", "ft"]
     np.testing.assert_allclose(np.array([m.answer.wrench for m in out[1:]]), ref, rtol=0, atol=1e-12)
     with pytest.raises(grpc.RpcError) as exc:

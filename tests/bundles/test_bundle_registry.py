@@ -329,10 +329,12 @@ def test_hot_reload_under_concurrent_reads(reg, registry_root):
     threads = [threading.Thread(target=reader, args=(i,)) for i in range(4)]
     for t in threads:
         t.start()
-    deadline = time.monotonic() + 2.0
+    # until the readers have estimated 100 times on every version and 10 switches were made; the deadline only
+    # bounds a failure (a loaded machine takes longer, the test never assumes how long)
+    deadline = time.monotonic() + 120.0
     versions = ["v1", "v2", "v10"]
     i = 0
-    while time.monotonic() < deadline:
+    while not (count[0] > 100 and len(seen) == 3 and i > 10) and not errors and time.monotonic() < deadline:
         reg.activate("iiwa7", versions[i % 3], TOKEN)
         (registry_root / "iiwa7" / "ACTIVE").write_text(versions[(i + 1) % 3] + "\n")
         reg.reload()

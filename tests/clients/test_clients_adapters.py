@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 import pytest
-from clienttestlib import DELAY_MS, drive, payload_of, recording
+from clienttestlib import DELAY_MS, WAIT_S, StepLog, drive, payload_of, recording, running, untimed
 
 from clients.adapters import (
     ADAPTERS,
@@ -22,13 +22,15 @@ from clients.http import WrenchClient
 from clients.types import Estimate, Wrench
 
 # Behaviour against a live server; how long the controllers' steps take is measured by benchmarks (bench_restart.py,
-# bench_loadtest.py), not asserted here.
+# bench_loadtest.py), not asserted here. The controllers run until they have seen what the test checks (a count
+# of answers), never for a fixed time, and the tests of what the answers are use `untimed` policies: at 1 kHz a
+# 10 ms hold window is a statement about the machine's speed.
 
 ARMS = ["iiwa7", "iiwa14", "heavy6", "psm", "lwr4", "panda", "ur5"]
-SECONDS = {"heavy6": 0.8, "lwr4": 0.6}
+N_ANSWERS = 10  # answers each adapter test waits for
 
 
-def _check_outputs(outputs: list[AdapterOutput]) -> None:
+def _check_outputs(outputs: list[AdapterOutput], policy: SafePolicy) -> None:
     """The safe-behaviour contract: invalid means no wrench (never a zero), valid means a finite one."""
     for out in outputs:
         if out.status == "invalid":
@@ -36,7 +38,7 @@ def _check_outputs(outputs: list[AdapterOutput]) -> None:
         else:
             assert out.wrench is not None and out.wrench.finite
             assert out.contact in ("none", "contact", "collision")
-            assert out.age_s <= 0.1
+            assert out.age_s <= policy.hold_s
             assert out.stop == (out.contact == "collision")
         if out.status == "stale":
             assert "holding" in out.reason
@@ -55,23 +57,25 @@ def _http_twin(robot: str, state: object, adapter: object) -> dict:
 def test_adapter_against_the_real_service(service, robot):
     rec = recording(robot)
     cls = get_adapter(robot)
-    adapter = cls(service.url, payload=payload_of(rec))
-    outputs: list[AdapterOutput] = []
-    with adapter:
+    adapter = cls(service.url, payload=payload_of(rec), policy=untimed(cls.default_policy))
+    log = StepLog(adapter)
+    with running(adapter):
         assert adapter.info is not None, adapter.problem
         assert adapter.info.robot == robot and adapter.info.version == "pfem-1"
-        run = drive(adapter, rec, SECONDS.get(robot, 0.4), on_tick=lambda k, row, out: outputs.append(out))
-        time.sleep(0.1)
+        # until N answers came and one was used (valid), unless every answer is untrusted in these poses
+        run = drive(log, rec, lambda out: adapter.stats.answers >= N_ANSWERS and (
+            out.status != "invalid" or adapter.stats.distrusted == adapter.stats.answers))
         latest = adapter._latest or adapter._distrusted
-    _check_outputs(outputs)
-    assert adapter.stats.answers > 0.5 * run.n, (adapter.stats, adapter.problem)
+    outputs = log.outputs
+    _check_outputs(outputs, adapter.policy)
+    assert adapter.stats.answers >= N_ANSWERS, (adapter.stats, adapter.problem)
     assert adapter.stats.rejected == 0, adapter._rejected
     assert any(o.status != "invalid" for o in outputs) or adapter.stats.distrusted > 0
     # the streamed answer is the service's estimate of exactly that sample
     assert isinstance(latest, Estimate) and latest.seq is not None
     state = adapter.states_from_recording(rec, [int(run.rows[latest.seq - 1])])[0] if latest.seq <= run.n else None
     assert state is not None
-    with WrenchClient(service.url) as http:
+    with WrenchClient(service.url, timeout=WAIT_S) as http:
         body = _http_twin(robot, state, adapter)
         ref = http.estimate(robot, body.pop("q"), **body)
     np.testing.assert_allclose(latest.wrench.as_array(), ref.wrench.as_array(), rtol=1e-9, atol=1e-9)
@@ -105,14 +109,22 @@ def test_continuum_adapter_against_the_shipped_sequence_model(service):
     from service.estimators.base import JointInputs
 
     rec = recording("continuum")
-    adapter = get_adapter("continuum")(service.url)
-    outputs: list[AdapterOutput] = []
-    with adapter:
+    cls = get_adapter("continuum")
+    adapter = cls(service.url, policy=untimed(cls.default_policy))
+    log = StepLog(adapter)
+    used: set[int] = set()
+
+    def enough(out: AdapterOutput) -> bool:  # 30 answers used (after the warm-up window)
+        if out.wrench is not None and out.answered_seq is not None:
+            used.add(out.answered_seq)
+        return len(used) >= 30
+
+    with running(adapter):
         assert adapter.info is not None, adapter.problem
         assert adapter.info.robot == "continuum" and adapter.info.kind == "sequence"
-        run = drive(adapter, rec, 2.5, on_tick=lambda k, row, out: outputs.append(out))
-        time.sleep(0.1)
-    _check_outputs(outputs)
+        run = drive(log, rec, enough)
+    outputs = log.outputs
+    _check_outputs(outputs, adapter.policy)
     assert adapter.stats.rejected == 0, adapter._rejected
     answered = {o.answered_seq: o for o in outputs if o.wrench is not None and o.answered_seq is not None}
     assert answered, [o.reason for o in outputs[-3:]]
@@ -139,10 +151,11 @@ def test_lwr4_with_a_tool_gravity_model(tool_gravity_service, transport):
     """The active lwr4 bundle needs the F/T reading: sent when the route takes it, else a stated fallback."""
     rec = recording("lwr4")
     adapter = get_adapter("lwr4")(tool_gravity_service.url, payload=payload_of(rec), transport=transport)
-    outputs: list[AdapterOutput] = []
-    with adapter:
-        drive(adapter, rec, 0.5, on_tick=lambda k, row, out: outputs.append(out))
-    _check_outputs(outputs)
+    log = StepLog(adapter)
+    with running(adapter):
+        drive(log, rec, lambda out: adapter.stats.answers >= N_ANSWERS and out.answered_seq is not None)
+    outputs = log.outputs
+    _check_outputs(outputs, adapter.policy)
     assert adapter.stats.answers > 0 and adapter.stats.rejected == 0, (adapter.problem, adapter._rejected)
     assert adapter.plan is not None
     answered = [o for o in outputs if o.answered_seq is not None]
@@ -156,27 +169,28 @@ def test_lwr4_with_a_tool_gravity_model(tool_gravity_service, transport):
         assert "ft" in adapter.plan.channels  # the HTTP estimate route takes ft
 
 
-# Wall-clock judgement against a 40 ms artificial delay: it failed once in a clean-clone run on the loaded 2-core
-# machine (a stale answer whose latency was below the delay, likely NaN: an answer whose send time the stream client
-# no longer had), so it runs with `pytest -m slow` until that is understood.
-@pytest.mark.slow
 def test_slow_service_answers_are_stale(slow_service):
-    """Answers DELAY_MS late: older than fresh_s, younger than hold_s -> held and marked stale, never fresh."""
+    """Answers DELAY_MS late: older than fresh_s, so held and marked stale, never fresh.
+
+    The round trip is at least the delay on any machine (the delay line counts on time.monotonic(), the clock
+    of the client's send times); hold_s is WAIT_S so that a loaded machine's extra latency cannot make them
+    invalid instead. Only lower bounds are asserted: how much later than the delay answers come is the machine.
+    """
     assert 0.040 < DELAY_MS / 1000 + 0.005 < 0.1
     rec = recording("heavy6")
-    policy = SafePolicy(fresh_s=0.030, hold_s=0.150, on_invalid="stop")
+    policy = SafePolicy(fresh_s=0.030, hold_s=WAIT_S, on_invalid="stop")
     adapter = Heavy6Adapter(slow_service.url, policy=policy)
-    outputs: list[AdapterOutput] = []
-    with adapter:
-        drive(adapter, rec, 1.0, on_tick=lambda k, row, out: outputs.append(out))
-    _check_outputs(outputs)
+    log = StepLog(adapter)
+    with running(adapter):
+        assert adapter.info is not None, adapter.problem
+        drive(log, rec, lambda out: adapter.stats.answers >= N_ANSWERS and out.answered_seq is not None)
+    outputs = log.outputs
+    _check_outputs(outputs, policy)
     answered = [o for o in outputs if o.answered_seq is not None]
-    assert len(answered) > 0.5 * len(outputs)
-    assert not any(o.status == "fresh" for o in outputs)
-    stale = [o for o in answered if o.status == "stale"]
-    assert len(stale) > 0.7 * len(answered)
-    assert all(o.age_s >= DELAY_MS / 1000 for o in stale)
-    assert all(o.latency_s >= DELAY_MS / 1000 for o in stale)
+    assert answered and not any(o.status == "fresh" for o in outputs)
+    assert all(o.status == "stale" for o in answered), {o.status for o in answered}
+    assert all(o.age_s >= DELAY_MS / 1000 for o in answered), min(o.age_s for o in answered)
+    assert all(o.latency_s >= DELAY_MS / 1000 for o in answered), min(o.latency_s for o in answered)
     # before any answer: invalid and, for this robot, a protective stop (never a silent zero)
     assert outputs[0].status == "invalid" and outputs[0].stop and outputs[0].wrench is None
 

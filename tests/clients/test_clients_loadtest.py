@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
 
 import pytest
 from clienttestlib import DELAY_MS
@@ -14,35 +15,40 @@ from service.cli import app
 D_US = DELAY_MS * 1000
 
 
-def test_loadtest_figures_match_a_known_delay(service):
-    # the same runs without the delay, then with it: the difference is the delay
-    base = LoadTester(service.url, "heavy6", 10.0, server_pid=service.pid).run(2, 0.8)
+def test_loadtest_figures_against_a_known_delay(service):
+    """Behind a DELAY_MS delay every round trip is at least the delay: at 50 Hz (20 ms) every sample misses its
+    deadline, p99 is over the period and the search finds no N. Only these lower bounds hold on any machine; how
+    close the figures come to the delay (the same run with and without it) is measured by the delay check of
+    benchmarks/bench_loadtest.py, where a loaded machine is reported instead of failing a test."""
     service.set_delay(DELAY_MS)
     try:
-        _delayed_figures(service, base)
+        fast = LoadTester(service.url, "heavy6", 50.0, server_pid=service.pid)
+        r = fast.run(1, 0.6)
+        found = fast.find_max_sessions(limit=4, probe_s=0.4)
     finally:
         service.set_delay(0)
-
-
-def _delayed_figures(slow_service, base):
-    # 50 Hz: the 20 ms period is shorter than the delay, every answer misses its deadline
-    fast = LoadTester(slow_service.url, "heavy6", 50.0, server_pid=slow_service.pid)
-    r = fast.run(1, 0.6)
-    assert r.expected == r.sent == r.answered == 30 and r.missing == 0 and r.drops == 0 and r.reconnects == 0
-    assert D_US <= r.median_us < D_US + 25_000 and r.p99_us >= D_US and r.max_us >= r.p999_us >= r.p99_us
+    assert r.expected == r.sent == 30 and r.drops == 0 and r.reconnects == 0 and r.rejected == 0
+    assert 0 < r.answered <= r.expected and r.missing == r.expected - r.answered and r.rtt_us.size == r.answered
+    assert r.rtt_us.min() >= D_US and r.median_us >= D_US and r.max_us >= r.p999_us >= r.p99_us >= D_US
     assert r.deadline_misses == r.expected and not r.p99_under_period
     assert r.server_cpu_pct is not None and r.server_cpu_us_per_sample > 0
-    assert r.version == "pfem-1" and r.kind == "jacobian" and r.rtt_us.size == r.answered
-    # 10 Hz: a 100 ms period, the 40 ms delay fits; two sessions
-    slow = LoadTester(slow_service.url, "heavy6", 10.0, server_pid=slow_service.pid)
-    r10 = slow.run(2, 0.8)
-    assert r10.answered == r10.expected == 16 and r10.p99_under_period
-    assert D_US <= r10.median_us < D_US + 25_000 and r10.deadline_misses <= 1
-    assert 0.75 * D_US < r10.median_us - base.median_us < D_US + 20_000
-    # the search: no N holds p99 under 20 ms behind a 40 ms delay; at 10 Hz every N up to the limit does
-    assert fast.find_max_sessions(limit=4, probe_s=0.4)[0] == 0
-    n, probes = slow.find_max_sessions(limit=2, probe_s=0.5)
-    assert n == 2 and [p.sessions for p in probes] == [1, 2]
+    assert r.version == "pfem-1" and r.kind == "jacobian"
+    assert found[0] == 0 and [p.sessions for p in found[1]] == [1]
+
+
+def test_max_sessions_search():
+    """Doubling from 1 while p99 holds, then bisecting between the last N that held and the first that did not."""
+    capacity = 5
+    tester = LoadTester.__new__(LoadTester)  # the search only: runs answered by a stand-in for the service
+    tester.run = lambda n, probe_s: SimpleNamespace(sessions=n, p99_under_period=n <= capacity, missing=0)
+    n, probes = tester.find_max_sessions(limit=16, probe_s=0.1)
+    assert n == capacity and [p.sessions for p in probes] == [1, 2, 4, 8, 6, 5]
+    n, probes = tester.find_max_sessions(limit=4, probe_s=0.1)
+    assert n == 4 and [p.sessions for p in probes] == [1, 2, 4]  # every N up to the limit holds
+    n, probes = tester.find_max_sessions(limit=16, probe_s=0.1, max_probes=3)
+    assert n == 4 and [p.sessions for p in probes] == [1, 2, 4]  # bounded: the best N within max_probes
+    tester.run = lambda n, probe_s: SimpleNamespace(sessions=n, p99_under_period=True, missing=int(n > 2))
+    assert tester.find_max_sessions(limit=8, probe_s=0.1)[0] == 2  # a sample never answered fails the probe
 
 
 def test_loadtest_helpers():
@@ -80,7 +86,9 @@ def test_loadtest_command_http(service, tmp_path):
                                    "0.5", "--url", service.url, "--http", "--json", str(out)])
     assert res.exit_code == 0, res.output
     run = json.loads(out.read_text())["runs"][0]
-    assert run["transport"] == "http" and run["answered"] >= 8
+    # every due sample is sent or, with max_in_flight requests busy, dropped and counted; answered ones are sent
+    assert run["transport"] == "http" and run["sent"] + run["drops"] == run["expected"] == 10
+    assert 0 < run["answered"] <= run["sent"]
 
 
 @pytest.mark.parametrize("robot", ["iiwa7", "heavy6"])

@@ -25,7 +25,7 @@ import orjson
 from service.api.errors import BatchTooLarge, InvalidField, InvalidJson, JointOutOfLimits
 from service.errors import JointCountMismatch, NonFiniteInput, ShapeError
 from service.estimators.base import FLAG_NAMES, FLAG_NEAR_SINGULAR, JointInputs, WrenchEstimate
-from service.estimators.contact import ContactAnswer
+from service.estimators.contact import ContactAnswer, ContactSpec
 from service.physics.core import STANDARD_GRAVITY
 from service.robots.robot import Robot
 
@@ -364,6 +364,17 @@ def weak_directions(est: WrenchEstimate, ratio: float) -> list[list[list[float]]
         cols = np.nonzero(rel[i] < ratio)[0]
         out.append(U[i][:, cols].T.tolist() if cols.size else [])
     return out
+
+
+def request_contact(bundle: Any, value: Any) -> ContactSpec | None:
+    """The contact model of a request or hello: `value` over the bundle's default; None for a model without one."""
+    stage = getattr(bundle, "contact", None)
+    if stage is None:
+        if value is not None:
+            raise InvalidField("contact", f"the {bundle.manifest.kind} model of {bundle.robot_id} answers in its own "
+                                          "frame only; leave contact out")
+        return None
+    return ContactSpec.parse(value, stage.default)
 
 
 def contact_flags(flags: np.ndarray, contact: ContactAnswer | None) -> np.ndarray:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import time
 from collections.abc import AsyncIterator
 from typing import Any
@@ -23,14 +24,17 @@ from service.api.codec import (
     SENSOR_FIELDS,
     channel_spec,
     condition_numbers,
+    contact_flags,
     flag_names,
+    out_of_range_channels,
     parse_request,
+    request_contact,
 )
 from service.api.errors import ProtocolError, TooManySessions, reason
 from service.api.outqueue import OutQueue, SlowConsumer
 from service.api.proto import wrench_pb2 as pb
 from service.api.proto import wrench_pb2_grpc as pb_grpc
-from service.api.routes import estimate_batch
+from service.api.routes import contact_batch, estimate_batch
 from service.api.session import StreamSession
 from service.errors import JointCountMismatch, ShapeError, WrenchError
 
@@ -94,12 +98,16 @@ class WrenchServicer(pb_grpc.WrenchServicer):
                 body["load_mass"] = float(lm[0]) if lm.size == 1 else lm
             parsed = parse_request(body, state.limits(bundle.robot), state.settings.joint_limit_policy,
                                    state.settings.max_batch, channel_spec(bundle))
+            spec = request_contact(bundle, _contact(request.contact) if request.HasField("contact") else None)
             est = await estimate_batch(bundle, parsed.inputs, state.settings.batch_chunk)
+            contact = None
+            if spec is not None:
+                contact = await contact_batch(bundle, est, parsed.inputs.q, spec, state.settings.batch_chunk)
         except WrenchError as exc:
             state.metrics.errors.labels(reason(exc)).inc()
             await context.abort(status_of(exc), str(exc), trailing_metadata=(("error", reason(exc)),))
             raise  # unreachable: abort raises
-        flags = est.flags | parsed.limit_flags
+        flags = contact_flags(est.flags | parsed.limit_flags, contact)
         if state.active_version(request.robot) != bundle.version:
             flags = flags | FLAG_STALE_MODEL
         cond = condition_numbers(est)
@@ -112,6 +120,23 @@ class WrenchServicer(pb_grpc.WrenchServicer):
             singular_values=[] if est.singular_values is None else est.singular_values.ravel().tolist(),
             tau_ext=[] if est.tau_ext is None else est.tau_ext.ravel().tolist(),
         )
+        if contact is not None:
+            resp.frame = contact.spec.axes
+            resp.contact.CopyFrom(_contact_pb(contact.spec))
+            resp.components.extend(contact.components)
+            resp.contact_values.extend(_contact_values(contact, i) for i in range(contact.n_samples))
+            if contact.spec.model == "wrench":
+                del resp.wrench[:]
+                resp.wrench.extend(contact.values.ravel().tolist())
+            else:
+                del resp.wrench[:]
+            if contact.sigma is None:
+                del resp.sigma[:]
+        if est.dynamics_ignored is not None:
+            resp.dynamics_ignored_nm.extend(est.dynamics_ignored.tolist())
+        if est.out_of_range is not None:
+            resp.out_of_range_channels.extend(pb.FlagNames(names=out_of_range_channels(est, i) or [])
+                                              for i in range(est.n_samples))
         m = state.metrics
         m.request_seconds.labels(request.robot, kind).observe(time.perf_counter() - t0)
         m.estimates.labels(request.robot, kind, "grpc").inc(est.n_samples)
@@ -143,6 +168,8 @@ class WrenchServicer(pb_grpc.WrenchServicer):
                 hello["drift_time_constant_s"] = h.drift_time_constant_s
             if h.HasField("payload"):
                 hello["payload"] = _payload(h.payload)
+            if h.HasField("contact"):
+                hello["contact"] = _contact(h.contact)
             session = StreamSession(state, h.robot, hello, "grpc")
         except WrenchError as exc:
             state.metrics.errors.labels(reason(exc)).inc()
@@ -168,7 +195,9 @@ class WrenchServicer(pb_grpc.WrenchServicer):
             session_id=info["session_id"], robot=info["robot"], version=info["version"], kind=info["kind"],
             frame=info["frame"], dof=info["dof"], joint_names=info["joint_names"], channels=info["channels"],
             rate_hz=info["rate_hz"] or 0.0, queue_size=info["queue_size"], slow_consumer=info["slow_consumer"],
-            joint_limit_policy=info["joint_limit_policy"]))
+            joint_limit_policy=info["joint_limit_policy"],
+            contact=_contact_pb(session.contact_spec) if session.contact_spec is not None else None,
+            components=info.get("components", [])))
         sm = session.metrics
         period = session.period
         now = time.perf_counter
@@ -236,9 +265,26 @@ class WrenchServicer(pb_grpc.WrenchServicer):
                             d[ch] = list(v)
                 session.metrics.received(t_recv)
                 a = await session.sample_async(d, t_recv)
-                ans = pb.Answer(seq=s.seq, wrench=a["wrench"], flags=session.last_flags, flag_names=a["flags"],
+                nan = math.nan
+                ans = pb.Answer(seq=s.seq, flags=session.last_flags, flag_names=a["flags"],
                                 version=a["version"], tared=a["tared"], drift_tracking=a["drift_tracking"],
                                 dropped=a["dropped"], latency_us=a["latency_us"])
+                if "wrench" in a:
+                    ans.wrench.extend(nan if v is None else v for v in a["wrench"])
+                if session.contact_spec is not None:
+                    obs = a["observability"]
+                    cv = ans.contact
+                    cv.values.extend(nan if v is None else v for v in a[session.contact_spec.field_name])
+                    cv.observable.extend(v is not None for v in a[session.contact_spec.field_name])
+                    cv.rank = obs["rank"]
+                    cv.noise_gain.extend(nan if v is None else v for v in obs["noise_gain"])
+                    cv.weakest_direction.extend(obs["weakest_direction"])
+                    cv.weakest_noise_gain = nan if obs["weakest_noise_gain"] is None else obs["weakest_noise_gain"]
+                    cv.unobservable.update(obs["unobservable"])
+                if a.get("dynamics_ignored_nm") is not None:
+                    ans.dynamics_ignored_nm = a["dynamics_ignored_nm"]
+                if a.get("out_of_range_channels"):
+                    ans.out_of_range_channels.extend(a["out_of_range_channels"])
                 if a["sigma"] is not None:
                     ans.sigma.extend(a["sigma"])
                 if a["t"] is not None:
@@ -271,6 +317,31 @@ class WrenchServicer(pb_grpc.WrenchServicer):
             err = pb.Error(seq=seq or 0, has_seq=seq is not None, error="internal",
                            detail="internal error; the sample was not estimated and the stream stays open")
             return pb.StreamResponse(error=err), False
+
+
+def _contact(c: pb.Contact) -> dict[str, Any]:
+    """A Contact message as the wire object ContactSpec.parse reads (empty fields: the defaults)."""
+    out: dict[str, Any] = {}
+    for name in ("model", "point", "axes"):
+        if getattr(c, name):
+            out[name] = getattr(c, name)
+    if len(c.offset_m):
+        out["offset_m"] = list(c.offset_m)
+    return out
+
+
+def _contact_pb(spec: Any) -> pb.Contact:
+    return pb.Contact(model=spec.model, point=spec.point, offset_m=list(spec.offset_m), axes=spec.axes)
+
+
+def _contact_values(contact: Any, i: int) -> pb.ContactValues:
+    obs = contact.observability(i)
+    nan = math.nan
+    return pb.ContactValues(
+        values=contact.values[i].tolist(), observable=contact.observable[i].tolist(), rank=obs["rank"],
+        noise_gain=[nan if v is None else v for v in obs["noise_gain"]], weakest_direction=obs["weakest_direction"],
+        weakest_noise_gain=nan if obs["weakest_noise_gain"] is None else obs["weakest_noise_gain"],
+        unobservable=obs["unobservable"])
 
 
 def _payload(p: pb.Payload) -> dict[str, Any]:

@@ -22,6 +22,7 @@ from service.api.codec import (
     loads_json,
     loads_msgpack,
     parse_request,
+    request_contact,
 )
 from service.api.errors import BodyTooLarge, InvalidField
 from service.api.metrics import CONTENT_TYPE, STAGES
@@ -104,17 +105,6 @@ async def estimate_batch(bundle: Any, inputs: JointInputs, chunk: int) -> Wrench
         parts.append(session.step(part) if session is not None else estimate_locked(bundle, part))
         await asyncio.sleep(0)
     return WrenchEstimate.concat(parts)
-
-
-def request_contact(bundle: Any, value: Any) -> ContactSpec | None:
-    """The contact model of a request or hello: `value` over the bundle's default; None for a model without one."""
-    stage = getattr(bundle, "contact", None)
-    if stage is None:
-        if value is not None:
-            raise InvalidField("contact", f"the {bundle.manifest.kind} model of {bundle.robot_id} answers in its own "
-                                          "frame only; leave contact out")
-        return None
-    return ContactSpec.parse(value, stage.default)
 
 
 async def contact_batch(bundle: Any, est: WrenchEstimate, q: np.ndarray, spec: ContactSpec,

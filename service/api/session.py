@@ -33,7 +33,17 @@ from typing import Any
 
 import numpy as np
 
-from service.api.codec import FLAG_JOINT_LIMIT, FLAG_STALE_MODEL, channel_spec, finite_list, flag_names
+from service.api.codec import (
+    FLAG_JOINT_LIMIT,
+    FLAG_STALE_MODEL,
+    channel_spec,
+    contact_flags,
+    contact_sample,
+    finite_list,
+    flag_names,
+    out_of_range_channels,
+    request_contact,
+)
 from service.api.errors import InvalidField, ProtocolError
 from service.estimators.base import JointInputs
 from service.physics.core import STANDARD_GRAVITY
@@ -41,7 +51,7 @@ from service.physics.core import STANDARD_GRAVITY
 SAMPLE_CHANNELS = frozenset({"q", "qd", "qdd", "tau", "cur", "g", "load_mass", "load_com", "fap", "ft",
                              "tendon_pos", "tendon_tension"})
 HELLO_FIELDS = frozenset({"type", "version", "rate_hz", "channels", "payload", "fap", "g", "framing",
-                          "drift_time_constant_s"})
+                          "drift_time_constant_s", "contact"})
 _session_ids = itertools.count(1)
 _INPUT_FIELDS = tuple(JointInputs.__dataclass_fields__)
 
@@ -70,6 +80,22 @@ def _inputs(fields: dict[str, Any]) -> JointInputs:
         return inputs
     except AttributeError:  # pragma: no cover - a slotted JointInputs
         return JointInputs(**fields)
+
+
+class _RowView:
+    """One row of a (possibly cross-session batched) estimate, as the contact stage reads it."""
+
+    __slots__ = ("frame", "wrench", "tau_ext", "sigma")
+
+    def __init__(self, est: Any, row: int):
+        self.frame = est.frame
+        self.wrench = est.wrench[row:row + 1]
+        self.tau_ext = None if est.tau_ext is None else est.tau_ext[row:row + 1]
+        self.sigma = None if est.sigma is None else est.sigma[row:row + 1]
+
+
+def _row_view(est: Any, row: int) -> Any:
+    return est if est.n_samples == 1 else _RowView(est, row)
 
 
 def _vec3(value: Any, what: str) -> np.ndarray:
@@ -111,6 +137,8 @@ class StreamSession:
         self.version: str = self.bundle.version
         self.estimator = self.bundle.estimator
         self.kind: str = self.bundle.manifest.kind
+        self.contact_spec = request_contact(self.bundle, hello.get("contact"))
+        self.contact = None if self.contact_spec is None else self.bundle.contact.solver(self.contact_spec)
         self.limits = state.limits(self.bundle.robot)
         self.dof = self.limits.dof
         self.policy = state.settings.joint_limit_policy
@@ -196,12 +224,21 @@ class StreamSession:
         s = self.state.settings
         return {
             "type": "session", "session_id": self.id, "robot": self.robot_id, "version": self.version,
-            "kind": self.kind, "frame": self.bundle.manifest.output_frame, "dof": self.dof,
+            "kind": self.kind, "frame": self._frame(), "dof": self.dof,
             "joint_names": list(self.limits.joint_names), "channels": list(self.channels), "rate_hz": self.rate_hz,
             "framing": self.framing, "stateful": bool(self.estimator.stateful),
             "payload": self._payload_dict(), "drift_time_constant_s": self.drift_tc,
             "queue_size": s.queue_size, "slow_consumer": s.slow_consumer, "joint_limit_policy": self.policy,
-        }
+        } | self._contact_info()
+
+    def _frame(self) -> str:
+        return self.bundle.manifest.output_frame if self.contact_spec is None else self.contact_spec.axes
+
+    def _contact_info(self) -> dict[str, Any]:
+        if self.contact is None or self.contact_spec is None:
+            return {}
+        return {"contact": self.contact_spec.to_dict(), "components": list(self.contact.components),
+                "field": self.contact_spec.field_name}
 
     def _payload_dict(self) -> dict[str, Any]:
         return {
@@ -246,7 +283,7 @@ class StreamSession:
             elif self.last_raw is None:
                 self.tare_pending = True
             else:
-                self.offset = self.last_raw.copy()
+                self.offset = np.nan_to_num(self.last_raw)
                 self.tared = True
         elif kind == "drift":
             on = msg.get("on")
@@ -258,7 +295,7 @@ class StreamSession:
                     raise InvalidField("time_constant_s", "expected a positive number of seconds")
                 self.drift_tc = float(tc)
             if on and not self.drift and not self.tared and self.last_raw is not None:
-                self.offset = self.last_raw.copy()  # start the reference at the current residual
+                self.offset = np.nan_to_num(self.last_raw)  # start the reference at the current residual
             self.drift = on
         elif kind == "reset":
             self.est_session.reset()
@@ -351,28 +388,37 @@ class StreamSession:
     def finish(self, prepared: tuple[JointInputs, int, Any, Any], est: Any, row: int, t_recv: float, t1: float,
                t2: float) -> dict[str, Any]:
         """The answer to a prepared sample from row `row` of an estimate (tare, drift, flags, metrics)."""
-        _, flags, seq, t = prepared
+        inputs, flags, seq, t = prepared
         stages = getattr(self.estimator, "last_stage_seconds", None)
         if stages:
             self.metrics.stages(stages)
-        raw = est.wrench[row]
-        # Tare / drift reference (the API's own filter stage).
+        contact = None
+        if self.contact is not None:
+            contact = self.contact.answer(_row_view(est, row), inputs.q)
+            raw = contact.values[0]
+        else:
+            raw = est.wrench[row]
+        if self.offset.shape != raw.shape:
+            self.offset = np.zeros(raw.shape)
+        # Tare / drift reference (the API's own filter stage); a component without a value keeps its reference.
         if self.tare_pending:
-            self.offset = raw.copy()
+            self.offset = np.where(np.isfinite(raw), raw, self.offset)
             self.tared, self.tare_pending = True, False
         if self.drift:
             dt = (t - self.last_t) if (t is not None and self.last_t is not None) else (self.period or 1e-3)
             alpha = 1.0 - math.exp(-max(dt, 0.0) / self.drift_tc)
-            self.offset += alpha * (raw - self.offset)
+            self.offset = np.where(np.isfinite(raw), self.offset + alpha * (raw - self.offset), self.offset)
         self.last_raw = raw
         self.last_t = t
-        wrench = (raw - self.offset).tolist() if (self.tared or self.drift) else raw.tolist()
+        value = raw - self.offset if (self.tared or self.drift) else raw
+        wrench = [v if v == v else None for v in value.tolist()]  # NaN (unobservable) -> null
         if self.state.generation != self.generation:
             self.generation = self.state.generation
             self.stale = self.state.active_version(self.robot_id) != self.version
         if self.stale:
             flags |= FLAG_STALE_MODEL
-        flags |= int(est.flags[row])
+        est_flags = est.flags[row:row + 1]
+        flags |= int(contact_flags(est_flags, contact)[0]) if contact is not None else int(est_flags[0])
         self.last_flags = flags
         s = est.singular_values
         cond = None
@@ -387,6 +433,20 @@ class StreamSession:
             "condition_number": cond, "version": self.version, "tared": self.tared, "drift_tracking": self.drift,
             "dropped": self.dropped, "latency_us": (t3 - t_recv) * 1e6,
         }
+        if contact is not None:
+            extra = contact_sample(contact, 0)
+            extra[self.contact_spec.field_name] = wrench  # type: ignore[union-attr]
+            if "wrench" in extra:
+                extra["wrench"] = wrench
+            else:
+                del answer["wrench"]
+            if contact.sigma is None:
+                answer["sigma"] = None
+            answer.update(extra)
+        if est.dynamics_ignored is not None:
+            answer["dynamics_ignored_nm"] = float(est.dynamics_ignored[row])
+        if est.out_of_range is not None:
+            answer["out_of_range_channels"] = out_of_range_channels(est, row)
         metrics = self.metrics
         metrics.parse.observe(t1 - t_recv)
         metrics.estimate.observe(t2 - t1)

@@ -15,17 +15,19 @@ class Flag(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     FLAG_NEAR_SINGULAR: _ClassVar[Flag]
     FLAG_OUT_OF_RANGE: _ClassVar[Flag]
     FLAG_WARMING_UP: _ClassVar[Flag]
+    FLAG_DYNAMICS_IGNORED: _ClassVar[Flag]
     FLAG_JOINT_LIMIT: _ClassVar[Flag]
     FLAG_STALE_MODEL: _ClassVar[Flag]
 FLAG_NONE: Flag
 FLAG_NEAR_SINGULAR: Flag
 FLAG_OUT_OF_RANGE: Flag
 FLAG_WARMING_UP: Flag
+FLAG_DYNAMICS_IGNORED: Flag
 FLAG_JOINT_LIMIT: Flag
 FLAG_STALE_MODEL: Flag
 
 class EstimateRequest(_message.Message):
-    __slots__ = ("robot", "version", "n_samples", "q", "qd", "qdd", "tau", "cur", "g", "load_mass", "load_com", "fap", "ft", "tendon_pos", "tendon_tension")
+    __slots__ = ("robot", "version", "n_samples", "q", "qd", "qdd", "tau", "cur", "g", "load_mass", "load_com", "fap", "ft", "tendon_pos", "tendon_tension", "contact")
     ROBOT_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     N_SAMPLES_FIELD_NUMBER: _ClassVar[int]
@@ -41,6 +43,7 @@ class EstimateRequest(_message.Message):
     FT_FIELD_NUMBER: _ClassVar[int]
     TENDON_POS_FIELD_NUMBER: _ClassVar[int]
     TENDON_TENSION_FIELD_NUMBER: _ClassVar[int]
+    CONTACT_FIELD_NUMBER: _ClassVar[int]
     robot: str
     version: str
     n_samples: int
@@ -56,10 +59,48 @@ class EstimateRequest(_message.Message):
     ft: _containers.RepeatedScalarFieldContainer[float]
     tendon_pos: _containers.RepeatedScalarFieldContainer[float]
     tendon_tension: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, robot: _Optional[str] = ..., version: _Optional[str] = ..., n_samples: _Optional[int] = ..., q: _Optional[_Iterable[float]] = ..., qd: _Optional[_Iterable[float]] = ..., qdd: _Optional[_Iterable[float]] = ..., tau: _Optional[_Iterable[float]] = ..., cur: _Optional[_Iterable[float]] = ..., g: _Optional[_Iterable[float]] = ..., load_mass: _Optional[_Iterable[float]] = ..., load_com: _Optional[_Iterable[float]] = ..., fap: _Optional[_Iterable[float]] = ..., ft: _Optional[_Iterable[float]] = ..., tendon_pos: _Optional[_Iterable[float]] = ..., tendon_tension: _Optional[_Iterable[float]] = ...) -> None: ...
+    contact: Contact
+    def __init__(self, robot: _Optional[str] = ..., version: _Optional[str] = ..., n_samples: _Optional[int] = ..., q: _Optional[_Iterable[float]] = ..., qd: _Optional[_Iterable[float]] = ..., qdd: _Optional[_Iterable[float]] = ..., tau: _Optional[_Iterable[float]] = ..., cur: _Optional[_Iterable[float]] = ..., g: _Optional[_Iterable[float]] = ..., load_mass: _Optional[_Iterable[float]] = ..., load_com: _Optional[_Iterable[float]] = ..., fap: _Optional[_Iterable[float]] = ..., ft: _Optional[_Iterable[float]] = ..., tendon_pos: _Optional[_Iterable[float]] = ..., tendon_tension: _Optional[_Iterable[float]] = ..., contact: _Optional[_Union[Contact, _Mapping]] = ...) -> None: ...
+
+class Contact(_message.Message):
+    __slots__ = ("model", "point", "offset_m", "axes")
+    MODEL_FIELD_NUMBER: _ClassVar[int]
+    POINT_FIELD_NUMBER: _ClassVar[int]
+    OFFSET_M_FIELD_NUMBER: _ClassVar[int]
+    AXES_FIELD_NUMBER: _ClassVar[int]
+    model: str
+    point: str
+    offset_m: _containers.RepeatedScalarFieldContainer[float]
+    axes: str
+    def __init__(self, model: _Optional[str] = ..., point: _Optional[str] = ..., offset_m: _Optional[_Iterable[float]] = ..., axes: _Optional[str] = ...) -> None: ...
+
+class ContactValues(_message.Message):
+    __slots__ = ("values", "observable", "rank", "noise_gain", "weakest_direction", "weakest_noise_gain", "unobservable")
+    class UnobservableEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: str
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[str] = ...) -> None: ...
+    VALUES_FIELD_NUMBER: _ClassVar[int]
+    OBSERVABLE_FIELD_NUMBER: _ClassVar[int]
+    RANK_FIELD_NUMBER: _ClassVar[int]
+    NOISE_GAIN_FIELD_NUMBER: _ClassVar[int]
+    WEAKEST_DIRECTION_FIELD_NUMBER: _ClassVar[int]
+    WEAKEST_NOISE_GAIN_FIELD_NUMBER: _ClassVar[int]
+    UNOBSERVABLE_FIELD_NUMBER: _ClassVar[int]
+    values: _containers.RepeatedScalarFieldContainer[float]
+    observable: _containers.RepeatedScalarFieldContainer[bool]
+    rank: int
+    noise_gain: _containers.RepeatedScalarFieldContainer[float]
+    weakest_direction: _containers.RepeatedScalarFieldContainer[float]
+    weakest_noise_gain: float
+    unobservable: _containers.ScalarMap[str, str]
+    def __init__(self, values: _Optional[_Iterable[float]] = ..., observable: _Optional[_Iterable[bool]] = ..., rank: _Optional[int] = ..., noise_gain: _Optional[_Iterable[float]] = ..., weakest_direction: _Optional[_Iterable[float]] = ..., weakest_noise_gain: _Optional[float] = ..., unobservable: _Optional[_Mapping[str, str]] = ...) -> None: ...
 
 class EstimateResponse(_message.Message):
-    __slots__ = ("robot", "version", "kind", "frame", "n_samples", "wrench", "sigma", "flags", "flag_names", "condition_number", "singular_values", "tau_ext")
+    __slots__ = ("robot", "version", "kind", "frame", "n_samples", "wrench", "sigma", "flags", "flag_names", "condition_number", "singular_values", "tau_ext", "contact", "components", "contact_values", "dynamics_ignored_nm", "out_of_range_channels")
     ROBOT_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     KIND_FIELD_NUMBER: _ClassVar[int]
@@ -72,6 +113,11 @@ class EstimateResponse(_message.Message):
     CONDITION_NUMBER_FIELD_NUMBER: _ClassVar[int]
     SINGULAR_VALUES_FIELD_NUMBER: _ClassVar[int]
     TAU_EXT_FIELD_NUMBER: _ClassVar[int]
+    CONTACT_FIELD_NUMBER: _ClassVar[int]
+    COMPONENTS_FIELD_NUMBER: _ClassVar[int]
+    CONTACT_VALUES_FIELD_NUMBER: _ClassVar[int]
+    DYNAMICS_IGNORED_NM_FIELD_NUMBER: _ClassVar[int]
+    OUT_OF_RANGE_CHANNELS_FIELD_NUMBER: _ClassVar[int]
     robot: str
     version: str
     kind: str
@@ -84,7 +130,12 @@ class EstimateResponse(_message.Message):
     condition_number: _containers.RepeatedScalarFieldContainer[float]
     singular_values: _containers.RepeatedScalarFieldContainer[float]
     tau_ext: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, robot: _Optional[str] = ..., version: _Optional[str] = ..., kind: _Optional[str] = ..., frame: _Optional[str] = ..., n_samples: _Optional[int] = ..., wrench: _Optional[_Iterable[float]] = ..., sigma: _Optional[_Iterable[float]] = ..., flags: _Optional[_Iterable[int]] = ..., flag_names: _Optional[_Iterable[_Union[FlagNames, _Mapping]]] = ..., condition_number: _Optional[_Iterable[float]] = ..., singular_values: _Optional[_Iterable[float]] = ..., tau_ext: _Optional[_Iterable[float]] = ...) -> None: ...
+    contact: Contact
+    components: _containers.RepeatedScalarFieldContainer[str]
+    contact_values: _containers.RepeatedCompositeFieldContainer[ContactValues]
+    dynamics_ignored_nm: _containers.RepeatedScalarFieldContainer[float]
+    out_of_range_channels: _containers.RepeatedCompositeFieldContainer[FlagNames]
+    def __init__(self, robot: _Optional[str] = ..., version: _Optional[str] = ..., kind: _Optional[str] = ..., frame: _Optional[str] = ..., n_samples: _Optional[int] = ..., wrench: _Optional[_Iterable[float]] = ..., sigma: _Optional[_Iterable[float]] = ..., flags: _Optional[_Iterable[int]] = ..., flag_names: _Optional[_Iterable[_Union[FlagNames, _Mapping]]] = ..., condition_number: _Optional[_Iterable[float]] = ..., singular_values: _Optional[_Iterable[float]] = ..., tau_ext: _Optional[_Iterable[float]] = ..., contact: _Optional[_Union[Contact, _Mapping]] = ..., components: _Optional[_Iterable[str]] = ..., contact_values: _Optional[_Iterable[_Union[ContactValues, _Mapping]]] = ..., dynamics_ignored_nm: _Optional[_Iterable[float]] = ..., out_of_range_channels: _Optional[_Iterable[_Union[FlagNames, _Mapping]]] = ...) -> None: ...
 
 class FlagNames(_message.Message):
     __slots__ = ("names",)
@@ -103,7 +154,7 @@ class Payload(_message.Message):
     def __init__(self, load_mass: _Optional[float] = ..., load_com: _Optional[_Iterable[float]] = ..., fap: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class Hello(_message.Message):
-    __slots__ = ("robot", "version", "rate_hz", "channels", "payload", "g", "drift_time_constant_s")
+    __slots__ = ("robot", "version", "rate_hz", "channels", "payload", "g", "drift_time_constant_s", "contact")
     ROBOT_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     RATE_HZ_FIELD_NUMBER: _ClassVar[int]
@@ -111,6 +162,7 @@ class Hello(_message.Message):
     PAYLOAD_FIELD_NUMBER: _ClassVar[int]
     G_FIELD_NUMBER: _ClassVar[int]
     DRIFT_TIME_CONSTANT_S_FIELD_NUMBER: _ClassVar[int]
+    CONTACT_FIELD_NUMBER: _ClassVar[int]
     robot: str
     version: str
     rate_hz: float
@@ -118,7 +170,8 @@ class Hello(_message.Message):
     payload: Payload
     g: _containers.RepeatedScalarFieldContainer[float]
     drift_time_constant_s: float
-    def __init__(self, robot: _Optional[str] = ..., version: _Optional[str] = ..., rate_hz: _Optional[float] = ..., channels: _Optional[_Iterable[str]] = ..., payload: _Optional[_Union[Payload, _Mapping]] = ..., g: _Optional[_Iterable[float]] = ..., drift_time_constant_s: _Optional[float] = ...) -> None: ...
+    contact: Contact
+    def __init__(self, robot: _Optional[str] = ..., version: _Optional[str] = ..., rate_hz: _Optional[float] = ..., channels: _Optional[_Iterable[str]] = ..., payload: _Optional[_Union[Payload, _Mapping]] = ..., g: _Optional[_Iterable[float]] = ..., drift_time_constant_s: _Optional[float] = ..., contact: _Optional[_Union[Contact, _Mapping]] = ...) -> None: ...
 
 class Sample(_message.Message):
     __slots__ = ("seq", "t", "q", "qd", "qdd", "tau", "cur", "g", "load_mass", "load_com", "fap", "ft", "tendon_pos", "tendon_tension")
@@ -187,7 +240,7 @@ class StreamRequest(_message.Message):
     def __init__(self, hello: _Optional[_Union[Hello, _Mapping]] = ..., sample: _Optional[_Union[Sample, _Mapping]] = ..., payload: _Optional[_Union[Payload, _Mapping]] = ..., tare: _Optional[_Union[Tare, _Mapping]] = ..., drift: _Optional[_Union[DriftTracking, _Mapping]] = ..., reset: _Optional[_Union[Reset, _Mapping]] = ...) -> None: ...
 
 class SessionInfo(_message.Message):
-    __slots__ = ("session_id", "robot", "version", "kind", "frame", "dof", "joint_names", "channels", "rate_hz", "queue_size", "slow_consumer", "joint_limit_policy")
+    __slots__ = ("session_id", "robot", "version", "kind", "frame", "dof", "joint_names", "channels", "rate_hz", "queue_size", "slow_consumer", "joint_limit_policy", "contact", "components")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     ROBOT_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
@@ -200,6 +253,8 @@ class SessionInfo(_message.Message):
     QUEUE_SIZE_FIELD_NUMBER: _ClassVar[int]
     SLOW_CONSUMER_FIELD_NUMBER: _ClassVar[int]
     JOINT_LIMIT_POLICY_FIELD_NUMBER: _ClassVar[int]
+    CONTACT_FIELD_NUMBER: _ClassVar[int]
+    COMPONENTS_FIELD_NUMBER: _ClassVar[int]
     session_id: int
     robot: str
     version: str
@@ -212,10 +267,12 @@ class SessionInfo(_message.Message):
     queue_size: int
     slow_consumer: str
     joint_limit_policy: str
-    def __init__(self, session_id: _Optional[int] = ..., robot: _Optional[str] = ..., version: _Optional[str] = ..., kind: _Optional[str] = ..., frame: _Optional[str] = ..., dof: _Optional[int] = ..., joint_names: _Optional[_Iterable[str]] = ..., channels: _Optional[_Iterable[str]] = ..., rate_hz: _Optional[float] = ..., queue_size: _Optional[int] = ..., slow_consumer: _Optional[str] = ..., joint_limit_policy: _Optional[str] = ...) -> None: ...
+    contact: Contact
+    components: _containers.RepeatedScalarFieldContainer[str]
+    def __init__(self, session_id: _Optional[int] = ..., robot: _Optional[str] = ..., version: _Optional[str] = ..., kind: _Optional[str] = ..., frame: _Optional[str] = ..., dof: _Optional[int] = ..., joint_names: _Optional[_Iterable[str]] = ..., channels: _Optional[_Iterable[str]] = ..., rate_hz: _Optional[float] = ..., queue_size: _Optional[int] = ..., slow_consumer: _Optional[str] = ..., joint_limit_policy: _Optional[str] = ..., contact: _Optional[_Union[Contact, _Mapping]] = ..., components: _Optional[_Iterable[str]] = ...) -> None: ...
 
 class Answer(_message.Message):
-    __slots__ = ("seq", "t", "wrench", "sigma", "flags", "flag_names", "condition_number", "version", "tared", "drift_tracking", "dropped", "latency_us")
+    __slots__ = ("seq", "t", "wrench", "sigma", "flags", "flag_names", "condition_number", "version", "tared", "drift_tracking", "dropped", "latency_us", "contact", "dynamics_ignored_nm", "out_of_range_channels")
     SEQ_FIELD_NUMBER: _ClassVar[int]
     T_FIELD_NUMBER: _ClassVar[int]
     WRENCH_FIELD_NUMBER: _ClassVar[int]
@@ -228,6 +285,9 @@ class Answer(_message.Message):
     DRIFT_TRACKING_FIELD_NUMBER: _ClassVar[int]
     DROPPED_FIELD_NUMBER: _ClassVar[int]
     LATENCY_US_FIELD_NUMBER: _ClassVar[int]
+    CONTACT_FIELD_NUMBER: _ClassVar[int]
+    DYNAMICS_IGNORED_NM_FIELD_NUMBER: _ClassVar[int]
+    OUT_OF_RANGE_CHANNELS_FIELD_NUMBER: _ClassVar[int]
     seq: int
     t: float
     wrench: _containers.RepeatedScalarFieldContainer[float]
@@ -240,7 +300,10 @@ class Answer(_message.Message):
     drift_tracking: bool
     dropped: int
     latency_us: float
-    def __init__(self, seq: _Optional[int] = ..., t: _Optional[float] = ..., wrench: _Optional[_Iterable[float]] = ..., sigma: _Optional[_Iterable[float]] = ..., flags: _Optional[int] = ..., flag_names: _Optional[_Iterable[str]] = ..., condition_number: _Optional[float] = ..., version: _Optional[str] = ..., tared: _Optional[bool] = ..., drift_tracking: _Optional[bool] = ..., dropped: _Optional[int] = ..., latency_us: _Optional[float] = ...) -> None: ...
+    contact: ContactValues
+    dynamics_ignored_nm: float
+    out_of_range_channels: _containers.RepeatedScalarFieldContainer[str]
+    def __init__(self, seq: _Optional[int] = ..., t: _Optional[float] = ..., wrench: _Optional[_Iterable[float]] = ..., sigma: _Optional[_Iterable[float]] = ..., flags: _Optional[int] = ..., flag_names: _Optional[_Iterable[str]] = ..., condition_number: _Optional[float] = ..., version: _Optional[str] = ..., tared: _Optional[bool] = ..., drift_tracking: _Optional[bool] = ..., dropped: _Optional[int] = ..., latency_us: _Optional[float] = ..., contact: _Optional[_Union[ContactValues, _Mapping]] = ..., dynamics_ignored_nm: _Optional[float] = ..., out_of_range_channels: _Optional[_Iterable[str]] = ...) -> None: ...
 
 class Ack(_message.Message):
     __slots__ = ("control", "tared", "drift_tracking", "offset")

@@ -13,9 +13,11 @@ Per sample, in a streaming session:
 3. optionally the per-joint Kalman filter of seed 001 §4 (`kalman.py`, velocity-adaptive Q; state in the session);
 4. the wrench at the flange (flange axes): F = J^-T tau_ext (seed 002 eq. 5) solved in the SVD basis of J
    (`jacobian.observability`) with a damped pseudo-inverse: gain s / (s² + λ²) per singular direction, λ² =
-   damping² + max(0, ε² - s_min²), ε = singular_ratio · s_max. Away from singular poses (s_min >= ε) it is the
-   exact inverse; as s_min -> 0 the damping rises to ε so that every gain stays <= 1/ε: a near-singular pose gives
-   a bounded answer with FLAG_NEAR_SINGULAR instead of 10^4 N. `condition_number(estimate)` = s_max / s_min.
+   damping² + max(0, ε² - s_min²), ε = singular_ratio · s_max, applied only where the pose is near-singular in
+   physical units (`jacobian.near_singular`: a direction the joints see with a noise gain above 50 N per N·m).
+   Elsewhere it is the exact inverse; at a near-singular pose the damping rises to ε so that every gain stays
+   <= 1/ε: a bounded answer with FLAG_NEAR_SINGULAR instead of 10^4 N. Directions no joint sees (fewer than 6
+   joints) are not damped: the contact model answers them as unobservable. `condition_number(estimate)` = s_max / s_min.
 
 `estimate` on a batch is a fresh session over the batch in order; a session fed the same samples one by one or in
 any chunks gives identical numbers. FLAG_WARMING_UP marks the first window - 1 samples of a sequence model (the
@@ -48,9 +50,10 @@ from service.estimators.base import (
     MissingInput,
     WrenchEstimate,
 )
+from service.estimators.contact import characteristic_length, flange_rank
 from service.estimators.envelope import InputEnvelope
 from service.estimators.identified import IdentifiedModel
-from service.estimators.jacobian import WEAK_DIRECTION_RATIO, observability
+from service.estimators.jacobian import WEAK_DIRECTION_RATIO, near_singular, observability
 from service.estimators.kalman import JointKalman, KalmanParams
 from service.estimators.onnx import make_session
 from service.estimators.scaling import MinMax
@@ -208,26 +211,26 @@ class IdentifiedPredictor:
 # --- the mapping ----------------------------------------------------------------------------------------------------
 
 def damped_wrench(J: np.ndarray, tau_ext: np.ndarray, damping: float = 0.0,
-                  singular_ratio: float = WEAK_DIRECTION_RATIO) -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                                                          np.ndarray]:
+                  singular_ratio: float = WEAK_DIRECTION_RATIO, length_m: float = 1.0, full_rank: int | None = None,
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """F [N, 6] solving J^T F = tau_ext with the adaptive damping of the module docstring; also s, U, flags.
 
     J [N, 6, n] (flange, local), tau_ext [N, n]. s [N, 6] singular values of J^T (zero-padded when n < 6), U [N, 6, 6]
-    their wrench directions, flags FLAG_NEAR_SINGULAR where s_min < singular_ratio · s_max.
+    their wrench directions, flags FLAG_NEAR_SINGULAR where `jacobian.near_singular` (moments scaled by length_m).
     """
     U, s, Vt = observability(J)
     n = J.shape[2]
     k = min(6, n)
     sk = s[:, :k]
     eps = singular_ratio * s[:, :1]
-    s_min = s[:, k - 1 : k] if n >= 6 else np.zeros_like(eps)
-    lam2 = damping**2 + np.maximum(eps**2 - s_min**2, 0.0)
+    s_min = s[:, k - 1 : k]
+    weak = near_singular(J, length_m, full_rank=min(6, n) if full_rank is None else full_rank)
+    lam2 = damping**2 + np.where(weak[:, None], np.maximum(eps**2 - s_min**2, 0.0), 0.0)
     proj = np.einsum("nij,nj->ni", Vt[:, :k, :], tau_ext)
     denom = sk**2 + lam2
     gain = np.divide(sk, denom, out=np.zeros_like(sk), where=denom > 0)
     F = np.einsum("nij,nj->ni", U[:, :, :k], gain * proj)
-    ratio = s / np.maximum(s[:, :1], 1e-300)
-    flags = np.where(ratio.min(axis=1) < singular_ratio, FLAG_NEAR_SINGULAR, 0).astype(np.int64)
+    flags = np.where(weak, FLAG_NEAR_SINGULAR, 0).astype(np.int64)
     return F, s, U, flags
 
 
@@ -247,6 +250,7 @@ class ResidualEstimator(Estimator):
 
     kind = "residual"
     stateful = True
+    models_dynamics = True  # a free-motion model of the moving robot: no inertial torque is ignored
 
     def __init__(self, robot: Robot, predictor: NetworkPredictor | IdentifiedPredictor, target: str = "cur",
                  kalman: KalmanParams | None = None, damping: float = 0.0,
@@ -265,6 +269,8 @@ class ResidualEstimator(Estimator):
         self.kalman = kalman
         self.damping = float(damping)
         self.singular_ratio = float(singular_ratio)
+        self.length_m = characteristic_length(robot)
+        self.full_rank = flange_rank(robot)
         self.name = name
         self.factor = robot.sensing.current_to_torque if robot.sensing_mode == "motor_current" else None
         self._model = robot.model.copy()
@@ -320,7 +326,7 @@ class ResidualSession(EstimatorSession):
             assert inputs.qd is not None
             tau_ext = self.filter.run(tau_ext, inputs.qd)
         J = est.jacobian(inputs.q)
-        F, s, U, flags = damped_wrench(J, tau_ext, est.damping, est.singular_ratio)
+        F, s, U, flags = damped_wrench(J, tau_ext, est.damping, est.singular_ratio, est.length_m, est.full_rank)
         flags = flags | np.where(warming, FLAG_WARMING_UP, 0)
         channels: tuple[str, ...] = ()
         if out_of_range is not None:

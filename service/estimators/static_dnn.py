@@ -25,6 +25,7 @@ import pinocchio as pin
 
 from service.errors import WrenchError
 from service.estimators.base import FLAG_OUT_OF_RANGE, Estimator, JointInputs, WrenchEstimate
+from service.estimators.contact import characteristic_length, flange_rank
 from service.estimators.envelope import InputEnvelope, joint_channel_names, widen_sigma
 from service.estimators.gravity import (
     GravityModel,
@@ -132,7 +133,8 @@ class StaticDNNEstimator(Estimator):
         self._prismatic = robot.is_prismatic
         self._fid = self.physics.flange_id
         self._ref = pin.ReferenceFrame.LOCAL
-        self.solver = JacobianSolver(robot.dof, 0.0, intervals)
+        self.solver = JacobianSolver(robot.dof, 0.0, intervals, length_m=characteristic_length(robot),
+                                     full_rank=flange_rank(robot))
         # The range-checked channels are columns of the feature row (q, tau_delta, then r_com = fap or 0 last).
         n, cols, lo, hi, names = robot.dof, [], [], [], []
         offsets = {"q": 0, "tau_delta": n, "fap": self.spec.size - 3}

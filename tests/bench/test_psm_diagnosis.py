@@ -54,7 +54,7 @@ def test_mapping_and_ideal_model(case):
     robot, recs, mapping, d = case
     rec = recs["contact"]
     F, _, _, _ = damped_wrench(mapping.jacobian(rec.q), true_tau_ext(robot, rec), mapping.damping,
-                               mapping.singular_ratio)
+                               mapping.singular_ratio, mapping.length_m)
     f_true = force_base(robot, rec.q, rec.wrench)
     np.testing.assert_allclose(d["table_II"]["mapping"]["nrmse_pct"], nrmse_pct(force_base(robot, rec.q, F), f_true),
                                rtol=1e-9)
@@ -69,7 +69,7 @@ def test_mapping_and_ideal_model(case):
     fits = stiffness_fits(robot, recs["palpation"], force_base(
         robot, recs["palpation"].q, damped_wrench(mapping.jacobian(recs["palpation"].q),
                                                   true_tau_ext(robot, recs["palpation"]), mapping.damping,
-                                                  mapping.singular_ratio)[0]))
+                                                  mapping.singular_ratio, mapping.length_m)[0]))
     for ph, v in d["table_III"].items():
         assert v["mapping"]["avg_k"] == pytest.approx(fits[ph]["avg_pm"], rel=1e-9)
         assert v["mapping"]["mean_true_force_n"] > 0

@@ -4,10 +4,13 @@
   rows that duplicate a training row (PROVENANCE: 2,785 of 5,569);
 - `sarcos_gpml_test()`: the GPML test split (4,449 x 28), with the mask of rows found in the IAS training split;
 - `barrett_wam()`: the Barrett WAM training file (12,000 rows in time order, ~50 Hz; X_hyper is a subset of it);
-- `baxter()`: the 12 Baxter left-arm trajectories (q, qd, torque at ~100 Hz, no accelerations).
+- `baxter()`: the 12 Baxter left-arm trajectories (q, qd, torque at ~100 Hz, no accelerations), read by the
+  table map `maps/baxter.yaml`, which lists the files explicitly.
 
 The data directory is $WRENCH_DATA_DIR, else ../shared/data beside the repository. `available(name)` says whether a
-dataset's files are there (tests skip without them).
+dataset's files are there (tests skip without them); `missing_files(name)` names the absent ones. The table maps
+under `maps/` (service.importers.table) describe the text datasets' files and columns; their `${DATA}` is
+`data_dir()`.
 """
 
 from __future__ import annotations
@@ -20,13 +23,16 @@ from typing import Any
 import numpy as np
 
 JOINTS7 = tuple(f"j{k}" for k in range(1, 8))
+#: Table maps of the real datasets (service.importers.table), one YAML per dataset.
+MAPS_DIR = Path(__file__).resolve().parent / "maps"
 BAXTER_JOINTS = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
 
 _FILES = {
     "sarcos": ("sarcos/ias_sarcos_data.mat", "sarcos/sarcos_inv_test.mat"),
     "barrett": ("barrett_wam/barrett_wam_train.npz",),
-    "baxter": ("baxter/Random_ang_vel_torq.csv",),
 }
+#: Datasets whose file list is the one of their table map under MAPS_DIR.
+_MAPPED = ("baxter",)
 
 
 def data_dir() -> Path:
@@ -37,19 +43,39 @@ def data_dir() -> Path:
     return Path(__file__).resolve().parent.parent.parent.parent / "shared" / "data"
 
 
+def dataset_map(name: str) -> Any:
+    """The table map (`service.importers.table.TableMap`) of a dataset: MAPS_DIR/<name>.yaml."""
+    from service.importers.table import load_map
+
+    return load_map(MAPS_DIR / f"{name}.yaml")
+
+
+def missing_files(name: str) -> list[Path]:
+    """The files of a dataset that are not under data_dir() (its map's explicit list, or the fixed names)."""
+    if name in _MAPPED:
+        from service.importers.table import missing_files as map_missing
+
+        return map_missing(dataset_map(name), MAPS_DIR, data_dir())
+    return [data_dir() / f for f in _FILES[name] if not (data_dir() / f).is_file()]
+
+
 def available(name: str) -> bool:
-    return all((data_dir() / f).is_file() for f in _FILES[name])
+    return not missing_files(name)
 
 
 class DatasetMissing(FileNotFoundError):
-    def __init__(self, name: str):
-        super().__init__(f"dataset {name}: files {', '.join(_FILES[name])} not found under {data_dir()} "
+    def __init__(self, name: str, missing: list[Path] | None = None):
+        missing = missing_files(name) if missing is None else missing
+        names = ", ".join(str(p.relative_to(data_dir())) if p.is_relative_to(data_dir()) else str(p)
+                          for p in missing)
+        super().__init__(f"dataset {name}: {len(missing)} file(s) not found under {data_dir()}: {names} "
                          "(set WRENCH_DATA_DIR to the shared data directory)")
 
 
 def _require(name: str) -> Path:
-    if not available(name):
-        raise DatasetMissing(name)
+    missing = missing_files(name)
+    if missing:
+        raise DatasetMissing(name, missing)
     return data_dir()
 
 
@@ -130,20 +156,26 @@ class BaxterTrajectory:
 
 
 def baxter() -> list[BaxterTrajectory]:
-    """The 12 trajectories, file-name order (Random first, then the sinusoids)."""
-    root = _require("baxter") / "baxter"
+    """The 12 trajectories listed in maps/baxter.yaml, in its order (Random first, then the sinusoids).
+
+    Only the listed files are read (another file in the folder is ignored); a missing one is refused by name
+    (`DatasetMissing`). `columns` of each trajectory: the file columns read, q then qd then torque.
+    """
+    from service.importers.table import episode_arrays, read_episodes
+
+    table_map = dataset_map("baxter")
+    root = _require("baxter")
     out = []
-    for path in sorted(root.glob("*_ang_vel_torq.csv")):
-        import pyarrow.csv as pa_csv
+    for episode in read_episodes(table_map, MAPS_DIR, root, where=str(MAPS_DIR / "baxter.yaml")):
+        cols, _, _ = episode_arrays(episode, table_map)
 
-        table = pa_csv.read_csv(path, parse_options=pa_csv.ParseOptions(delimiter=" "))
-        header = list(table.column_names)
+        def block(kind: str, cols: dict[str, np.ndarray] = cols) -> np.ndarray:
+            return np.stack([cols[f"{kind}_{k}"] for k in range(1, len(BAXTER_JOINTS) + 1)], axis=1)
 
-        def block(kind: str, table: Any = table) -> np.ndarray:
-            return np.stack([table.column(f"{kind}_left_{j}").to_numpy().astype(float) for j in BAXTER_JOINTS], 1)
-
-        out.append(BaxterTrajectory(path.name.removesuffix("_ang_vel_torq.csv"), block("ang"), block("vel"),
-                                    block("torq"), columns=header))
+        used = [spec if isinstance(spec, str) else spec.from_ for spec in table_map.columns.values()]
+        path = episode.paths["trajectory"]
+        out.append(BaxterTrajectory(path.name.removesuffix("_ang_vel_torq.csv"), block("q"), block("qd"),
+                                    block("tau"), columns=used))
     return out
 
 
@@ -154,5 +186,6 @@ def savgol_derivative(x: np.ndarray, rate_hz: float, window: int = 15, order: in
     return savgol_filter(x, window, order, deriv=1, delta=1.0 / rate_hz, axis=0, mode="interp")
 
 
-__all__ = ["data_dir", "available", "DatasetMissing", "sarcos_ias", "sarcos_gpml_test", "barrett_wam", "baxter",
+__all__ = ["data_dir", "available", "missing_files", "dataset_map", "MAPS_DIR",
+           "DatasetMissing", "sarcos_ias", "sarcos_gpml_test", "barrett_wam", "baxter",
            "savgol_derivative", "duplicate_mask", "SarcosIAS", "SarcosGPMLTest", "BarrettWAM", "BaxterTrajectory"]

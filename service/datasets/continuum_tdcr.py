@@ -8,12 +8,15 @@ force, raw units) and the other F/T axes. About 20 Hz (the sine-dynamic trial ab
 [wire lengths, load cells, joint angles] -> [fx, fy]; the `*_normalized` copies in the files are not used (their
 min-max is per file, which would leak the held-out trial's range).
 
+The trials, their columns and units are the table map `maps/continuum_tdcr.yaml` (service.importers.table), an
+explicit list of the 16 CSV files: a missing trial is reported by name, a file dropped beside them is not read.
+The angles' JSON files are not tables: they are matched to the CSV rows here, by the stamp in the image name.
+
 Units are raw: errors are reported in the file's units and as a fraction of each channel's range.
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import re
 from dataclasses import dataclass
@@ -21,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from service.datasets import data_dir
+from service.datasets import MAPS_DIR, data_dir, dataset_map
+from service.errors import ImportError_
 
 SUBDIR = "continuum_tdcr"
 N_TRIALS = 16
@@ -75,49 +79,86 @@ def root() -> Path:
     return data_dir() / SUBDIR
 
 
+def _angles_path(csv_path: Path) -> Path:
+    return csv_path.with_name(csv_path.name.replace("data_LPF_", "curve_fit_result-joint_angle_")).with_suffix(".json")
+
+
+def trial_files() -> list[Path]:
+    """The 16 trial CSVs the map lists, in its (time) order, whether or not they exist."""
+    from service.importers.table import episode_paths
+
+    return [paths["trial"] for paths in episode_paths(dataset_map(SUBDIR), MAPS_DIR, data_dir())]
+
+
+def missing_files() -> list[Path]:
+    """The listed trial CSVs and their angle JSONs that are not there."""
+    return [p for csv_path in trial_files() for p in (csv_path, _angles_path(csv_path)) if not p.is_file()]
+
+
 def available() -> bool:
-    return len(sorted(root().glob("data_LPF_*.csv"))) == N_TRIALS
+    return not missing_files()
 
 
 class TdcrMissing(FileNotFoundError):
-    def __init__(self) -> None:
-        super().__init__(f"dataset continuum_tdcr: {N_TRIALS} data_LPF_*.csv files not found under {root()} "
-                         "(set WRENCH_DATA_DIR to the shared data directory)")
+    def __init__(self, missing: list[Path] | None = None) -> None:
+        missing = missing_files() if missing is None else missing
+        super().__init__(f"dataset continuum_tdcr: {len(missing)} of the {2 * N_TRIALS} listed files not found "
+                         f"under {root()}: {', '.join(p.name for p in missing)} (set WRENCH_DATA_DIR to the shared "
+                         "data directory)")
 
 
 _NAME = re.compile(r"^data_LPF_(\d{4}-\d{2}-\d{2}-\d{2}-\d{2}-\d{2}) (.+)\.csv$")
+#: Camera image names: <frame number>_<sec>-<nanosec>.png, the ROS stamp of the CSV row they belong to.
+_IMAGE = re.compile(r"^\d+_(\d+)-(\d+)\.png$")
 
 
 def load_trial(path: Path) -> TdcrTrial:
-    with open(path, newline="") as fh:
-        rows = list(csv.reader(fh))
-    header, body = rows[0], rows[1:]
-    col = {name: i for i, name in enumerate(header)}
+    """One trial CSV (read with the map's columns) and its camera angles, matched by the rows' stamps."""
+    from service.importers.table import episode_arrays, read_episodes
 
-    def num(name: str) -> np.ndarray:
-        return np.array([float(r[col[name]]) for r in body])
+    table_map = dataset_map(SUBDIR).model_copy(update={"episodes": [{"trial": str(Path(path).resolve())}]})
+    where = str(MAPS_DIR / f"{SUBDIR}.yaml")
+    episode, = read_episodes(table_map, MAPS_DIR, data_dir(), where=where)
+    cols, _, _ = episode_arrays(episode, table_map, where=where)
+    # t as the upstream stamp in seconds, from the first row (the recording importer's `time` keeps the
+    # nanoseconds better; this keeps the numbers the benches were run with)
+    t = cols["x_sec"] + 1e-9 * cols["x_nanosec"]
+    angles_path = _angles_path(Path(path))
+    by_stamp = {}
+    for entry in json.loads(angles_path.read_text()):
+        m = _IMAGE.match(entry["Image Filename"])
+        if m is None:
+            raise ImportError_(str(angles_path), f"image name {entry['Image Filename']!r} is not <n>_<sec>-<ns>.png")
+        by_stamp[(int(m.group(1)), int(m.group(2)))] = entry["Joint Angle"]
+    stamps = list(zip(cols["x_sec"].astype(np.int64).tolist(), cols["x_nanosec"].astype(np.int64).tolist(),
+                      strict=True))
+    lacking = [k for k, stamp in enumerate(stamps) if stamp not in by_stamp]
+    if lacking:
+        raise ImportError_(str(angles_path), f"no joint angles for CSV row {lacking[0]} (stamp "
+                                             f"{stamps[lacking[0]][0]} s {stamps[lacking[0]][1]} ns) of {path}")
+    angles = np.array([by_stamp[stamp] for stamp in stamps], dtype=float)
+    m = _NAME.match(Path(path).name)
+    stamp, condition = (m.group(1), m.group(2)) if m else (Path(path).stem, "")
 
-    t = num("sec") + 1e-9 * num("nanosec")
-    angles_path = path.with_name(path.name.replace("data_LPF_", "curve_fit_result-joint_angle_")).with_suffix(".json")
-    by_image = {e["Image Filename"]: e["Joint Angle"] for e in json.loads(angles_path.read_text())}
-    angles = np.array([by_image[r[col["image"]]] for r in body], dtype=float)
-    m = _NAME.match(path.name)
-    stamp, condition = (m.group(1), m.group(2)) if m else (path.stem, "")
+    def pair(a: str, b: str) -> np.ndarray:
+        return np.stack([cols[a], cols[b]], axis=1)
+
     return TdcrTrial(
         name=f"{stamp} {condition}", condition=condition, t=t - t[0],
-        wire_length=np.stack([num("wire length #0"), num("wire length #1")], axis=1),
-        loadcell=np.stack([num("loadcell #0"), num("loadcell #1")], axis=1),
-        motor=np.stack([num("motor position #0"), num("motor position #1")], axis=1),
-        force=np.stack([num("fx"), num("fy")], axis=1),
-        ft=np.stack([num(c) for c in ("fx", "fy", "fz", "tx", "ty", "tz")], axis=1),
+        wire_length=pair("tendon_pos_1", "tendon_pos_2"),
+        loadcell=pair("tendon_tension_1", "tendon_tension_2"),
+        motor=pair("x_motor_1", "x_motor_2"),
+        force=pair("x_ft_fx", "x_ft_fy"),
+        ft=np.stack([cols[f"x_ft_{c}"] for c in ("fx", "fy", "fz", "tx", "ty", "tz")], axis=1),
         joint_angle=angles)
 
 
 def trials() -> list[TdcrTrial]:
-    """The 16 trials in time order (file-name order)."""
-    if not available():
-        raise TdcrMissing()
-    return [load_trial(p) for p in sorted(root().glob("data_LPF_*.csv"))]
+    """The 16 trials the map lists, in time order; `TdcrMissing` names any listed file that is absent."""
+    missing = missing_files()
+    if missing:
+        raise TdcrMissing(missing)
+    return [load_trial(p) for p in trial_files()]
 
 
 def channels(trial: TdcrTrial) -> dict[str, np.ndarray]:
@@ -126,4 +167,4 @@ def channels(trial: TdcrTrial) -> dict[str, np.ndarray]:
 
 
 __all__ = ["TDCR_INPUTS", "TDCR_ROBOT", "TdcrTrial", "TdcrMissing", "available", "trials", "load_trial", "channels",
-           "root", "RATE_HZ"]
+           "root", "RATE_HZ", "trial_files", "missing_files"]

@@ -12,16 +12,24 @@ the 7 poses (PROVENANCE.md, `gravity_result.txt`): G = -10.80391 N, b_f = [-2.13
 [c, b_t] = [0.05197, -0.15658, -0.07939, 0.12979]; on the 100 poses the force fit gives G about -12.15 N with
 0.287 N RMS residual (per component). It is the physical model of `service.estimators.tool_gravity` restricted to
 a fixed rotation and the centre of mass on the sensor axis, fitted in the same two linear steps.
+
+The files and columns are the table maps `maps/ft_gravity_7.yaml` and `maps/ft_gravity_100.yaml`
+(service.importers.table): two headerless CSVs joined row by row.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+if TYPE_CHECKING:
+    from service.importers.table import TableMap
+
 SUBDIR = "ft_gravity_calib"
+MAPS_DIR = Path(__file__).resolve().parent / "maps"
 FILES = {7: ("recorded_messages_pose.txt", "recorded_messages_wrench.txt"),
          100: ("recorded_messages_pose_100.txt", "recorded_messages_wrench_100.txt")}
 #: Upstream figures (PROVENANCE.md): 7-pose force [G, b_f] and torque [c, b_t]; 100-pose force-only G and RMS.
@@ -44,14 +52,27 @@ def data_root() -> Path:
         return Path(env) if env else Path(__file__).resolve().parents[3] / "shared" / "data"
 
 
+def _map(poses: int) -> TableMap:
+    from service.importers.table import load_map
+
+    return load_map(MAPS_DIR / f"ft_gravity_{poses}.yaml")
+
+
+def missing_files(poses: int = 7, root: Path | None = None) -> list[Path]:
+    """The files of one pose set (its table map's list) that are not under `root` (default: data_root())."""
+    from service.importers.table import missing_files as map_missing
+
+    return map_missing(_map(poses), MAPS_DIR, root or data_root())
+
+
 def available(poses: int = 7, root: Path | None = None) -> bool:
-    base = (root or data_root()) / SUBDIR
-    return all((base / f).is_file() for f in FILES[poses])
+    return not missing_files(poses, root)
 
 
 class FTGravityMissing(FileNotFoundError):
-    def __init__(self, poses: int, root: Path):
-        super().__init__(f"ft_gravity_calib ({poses} poses): {', '.join(FILES[poses])} not found under "
+    def __init__(self, poses: int, root: Path, missing: list[Path] | None = None):
+        names = ", ".join(p.name for p in missing) if missing else ", ".join(FILES[poses])
+        super().__init__(f"ft_gravity_calib ({poses} poses): {names} not found under "
                          f"{root / SUBDIR} (set WRENCH_DATA_DIR to the shared data directory)")
 
 
@@ -108,14 +129,22 @@ def load_ft_gravity(poses: int = 7, root: Path | None = None) -> FTGravityData:
     """Read one pose set (7 or 100) in place; raises FTGravityMissing if the files are not there."""
     if poses not in FILES:
         raise ValueError(f"ft_gravity_calib has 7- and 100-pose sets, not {poses}")
+    from service.importers.table import episode_arrays, read_episodes
+
     base = root or data_root()
-    if not available(poses, base):
-        raise FTGravityMissing(poses, base)
-    pose_file, wrench_file = (base / SUBDIR / f for f in FILES[poses])
-    P = np.loadtxt(pose_file, delimiter=",", ndmin=2)
-    W = np.loadtxt(wrench_file, delimiter=",", ndmin=2)
-    if P.shape[1] != 7 or W.shape[1] != 6 or P.shape[0] != W.shape[0]:
-        raise ValueError(f"ft_gravity_calib: expected [N, 7] poses and [N, 6] wrenches, got {P.shape} and {W.shape}")
+    missing = missing_files(poses, base)
+    if missing:
+        raise FTGravityMissing(poses, base, missing)
+    table_map = _map(poses)
+    where = str(MAPS_DIR / f"ft_gravity_{poses}.yaml")
+    episode, = read_episodes(table_map, MAPS_DIR, base, where=where)
+    lost = [loss.describe() for loss in episode.losses if loss.lost]
+    if lost:
+        raise ValueError(f"ft_gravity_calib: the pose and wrench files must have one row per pose each; {lost}")
+    cols, _, _ = episode_arrays(episode, table_map, where=where)
+    P = np.stack([cols[f"x_position_{a}"] for a in "xyz"] + [cols[f"x_quat_{a}"] for a in "xyzw"], axis=1)
+    W = np.stack([cols[f"x_force_base_{a}"] for a in "xyz"] + [cols[f"x_moment_base_{a}"] for a in "xyz"], axis=1)
+    pose_file, wrench_file = episode.paths["pose"], episode.paths["wrench"]
     return FTGravityData(poses=P.shape[0], position=P[:, :3], quaternion=P[:, 3:7],
                          R=quat_xyzw_to_matrix(P[:, 3:7]), wrench_base=W,
                          source=f"leledeyuan00/Gravity-Compensation-F-T-sensor @ 139efe18 ({pose_file.name}, "

@@ -175,7 +175,8 @@ class TableMap(_Strict):
     description: str = ""
     sources: dict[str, SourceSpec] = Field(min_length=1)
     join: JoinSpec | None = None
-    time: TimeSpec
+    time: TimeSpec | None = Field(default=None, description="needed for a recording; a table of static poses "
+                                                             "read with read_episodes may have none")
     columns: dict[str, ColumnRef] = Field(min_length=1)
     wrench: WrenchSpec | None = None
     episodes: list[dict[str, str]] | None = Field(default=None, min_length=1,
@@ -284,6 +285,27 @@ class TableEpisode:
     paths: Mapping[str, Path]
 
 
+def episode_paths(table_map: TableMap, map_dir: Path, data_dir: Path | None = None, *,
+                  where: str = "<map>") -> list[dict[str, Path]]:
+    """The file of every source, one mapping per episode (`${DATA}` resolved; existence not checked)."""
+    out = []
+    for k, entry in enumerate(table_map.episodes or [{}]):
+        paths = {}
+        for name, src in table_map.sources.items():
+            text = entry.get(name, src.path)
+            assert text is not None  # checked by the model
+            key = f"episodes.{k}.{name}" if name in entry else f"sources.{name}.path"
+            paths[name] = _resolve_path(text, map_dir, data_dir, where, key, must_exist=False)
+        out.append(paths)
+    return out
+
+
+def missing_files(table_map: TableMap, map_dir: Path, data_dir: Path | None = None) -> list[Path]:
+    """The files the map names that do not exist, in map order (each once)."""
+    files = [p for paths in episode_paths(table_map, map_dir, data_dir) for p in paths.values()]
+    return [p for p in dict.fromkeys(files) if not p.is_file()]
+
+
 def read_episodes(table_map: TableMap, map_dir: Path, data_dir: Path | None = None, *,
                   where: str = "<map>") -> list[TableEpisode]:
     """Read and join the map's sources, one `TableEpisode` per episode (one without `episodes`).
@@ -309,7 +331,8 @@ def read_episodes(table_map: TableMap, map_dir: Path, data_dir: Path | None = No
     return out
 
 
-def _resolve_path(text: str, map_dir: Path, data_dir: Path | None, where: str, key: str) -> Path:
+def _resolve_path(text: str, map_dir: Path, data_dir: Path | None, where: str, key: str, *,
+                  must_exist: bool = True) -> Path:
     if text.startswith(DATA_PLACEHOLDER):
         if data_dir is None:
             raise ImportError_(where, f"{key}: {text!r} is relative to the data directory; pass --data-dir DIR "
@@ -320,7 +343,7 @@ def _resolve_path(text: str, map_dir: Path, data_dir: Path | None, where: str, k
         raise ImportError_(where, f"{key}: {DATA_PLACEHOLDER} may only start a path, got {text!r}")
     else:
         path = Path(text) if Path(text).is_absolute() else map_dir / text
-    if not path.is_file():
+    if must_exist and not path.is_file():
         raise ImportError_(where, f"{key}: file {path} does not exist")
     return path
 
@@ -339,7 +362,7 @@ def _split_ref(table_map: TableMap, ref: str, where: str, key: str) -> tuple[str
 def _refs(table_map: TableMap) -> list[tuple[str, str]]:
     """(map key, column reference) for every column the map reads."""
     out: list[tuple[str, str]] = []
-    tm = table_map.time
+    tm = table_map.time or TimeSpec(rate_hz=1.0)
     if tm.column is not None:
         out.append(("time.column", tm.column))
     if tm.tick is not None:
@@ -537,6 +560,7 @@ def _value(episode: TableEpisode, table_map: TableMap, spec: ColumnRef, where: s
 def _time(episode: TableEpisode, table_map: TableMap, where: str) -> tuple[np.ndarray, str]:
     """t [N] s from 0 at the first row, and a note for `source`."""
     tm = table_map.time
+    assert tm is not None
     scale = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
     if tm.tick is not None:
         assert tm.rate_hz is not None
@@ -561,11 +585,14 @@ def episode_arrays(episode: TableEpisode, table_map: TableMap, *, joint_types: t
     """The recording columns of one episode (t, mapped columns, f_x..m_z), declared units and notes.
 
     Values are converted (scale, offset, unit) and the wrench sign applied; the wrench stays in the map's frame.
+    A map without `time` gives no `t` (a table of static poses).
     """
-    t, time_note = _time(episode, table_map, where)
-    cols: dict[str, np.ndarray] = {"t": t}
+    cols: dict[str, np.ndarray] = {}
+    notes = []
+    if table_map.time is not None:
+        cols["t"], time_note = _time(episode, table_map, where)
+        notes.append(time_note)
     units: dict[str, str] = {}
-    notes = [time_note]
     mapped = []
     for name, spec in table_map.columns.items():
         unit = None if isinstance(spec, str) else spec.unit
@@ -625,6 +652,8 @@ def table_recording(table_map: TableMap, map_path: Path, robot: str, out: str | 
     from service.robots import get_robot
 
     where = str(map_path)
+    if table_map.time is None:
+        raise ImportError_(where, "time: missing; a recording needs a time column, a tick with rate_hz, or rate_hz")
     robot_model = get_robot(robot)
     frame = table_map.wrench.frame if table_map.wrench is not None else "flange"
     if frame not in WRENCH_FRAMES and not robot_model.model.existFrame(frame):
@@ -685,5 +714,6 @@ def table_recording(table_map: TableMap, map_path: Path, robot: str, out: str | 
 
 
 __all__ = ["TableMap", "SourceSpec", "JoinSpec", "TimeSpec", "ColumnSpec", "WrenchSpec", "SourceLoss",
-           "TableEpisode", "UNIT_CONVERSIONS", "load_map", "parse_map", "read_episodes", "episode_arrays",
+           "TableEpisode", "UNIT_CONVERSIONS", "load_map", "parse_map", "read_episodes", "episode_paths",
+           "missing_files", "episode_arrays",
            "import_table", "table_recording"]

@@ -404,19 +404,21 @@ def _read_source(where: str, name: str, src: SourceSpec, path: Path, needed: set
         body = lines[1:] if src.header else lines
         _check_present(where, label, names, want)
         index = {n: i for i, n in enumerate(names)}
-        values = np.full((len(body), len(names)), np.nan)
-        for row, line in enumerate(body):
-            fields = line.split()
-            if len(fields) != len(names):
-                raise ImportError_(where, f"{label}: data row {row} has {len(fields)} fields, expected "
-                                          f"{len(names)} ({', '.join(names)})")
-            for col in want:
-                try:
-                    values[row, index[col]] = float(fields[index[col]])
-                except ValueError:
-                    raise ImportError_(where, f"{label}: column {col!r}: non-numeric value "
-                                              f"{fields[index[col]]!r} in data row {row}") from None
-        return {col: values[:, index[col]] for col in want}
+        rows = [line.split() for line in body]
+        short = next((k for k, fields in enumerate(rows) if len(fields) != len(names)), None)
+        if short is not None:
+            raise ImportError_(where, f"{label}: data row {short} has {len(rows[short])} fields, expected "
+                                      f"{len(names)} ({', '.join(names)})")
+        out = {}
+        for col in want:
+            texts = np.array([fields[index[col]] for fields in rows], dtype=str)
+            try:
+                out[col] = texts.astype(np.float64)
+            except ValueError:
+                row = next(k for k, v in enumerate(texts) if not _parses(v))
+                raise ImportError_(where, f"{label}: column {col!r}: non-numeric value {str(texts[row])!r} in data "
+                                          f"row {row}") from None
+        return out
     if src.format == "csv":
         read = pa_csv.ReadOptions(autogenerate_column_names=False,
                                   column_names=None if src.header else list(src.names or []))

@@ -334,3 +334,16 @@ def test_hopper_map_imports_the_real_log(tmp_path, hopper_robot):
     jac = physics.jacobian(rec.q[stance], "flange", "local")
     tau_from_force = -np.einsum("nji,nj->ni", jac, rec.wrench[stance])
     assert np.corrcoef(tau_from_force[:, 1], rec.tau[stance, 1])[0, 1] > 0.9
+
+
+def test_bad_cells_name_the_source_column_and_row(tmp_path):
+    spec, _ = two_file_log(tmp_path)
+    lines = (tmp_path / "eff.dat").read_text().splitlines()
+    fields = lines[5].split()
+    (tmp_path / "eff.dat").write_text("\n".join(lines[:5] + ["\t".join([fields[0], "oops"] + fields[2:])]
+                                                + lines[6:]) + "\n")
+    with pytest.raises(ImportError_, match=r"source eff .*column 'j1': non-numeric value 'oops' in data row 5"):
+        import_table(write_map(tmp_path, spec), "iiwa7")
+    (tmp_path / "eff.dat").write_text("\n".join(lines[:5] + ["\t".join(fields[:-1])] + lines[6:]) + "\n")
+    with pytest.raises(ImportError_, match=r"source eff .*data row 5 has 7 fields, expected 8"):
+        import_table(write_map(tmp_path, spec), "iiwa7")

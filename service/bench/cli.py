@@ -10,7 +10,7 @@ import typer
 app = typer.Typer(no_args_is_help=True, help="Reproduce the papers' comparison tables on the digital twin.")
 
 #: Other bench commands live beside their estimators: each module exposes `register(app)`.
-BENCH_MODULES = ("heavy_cli", "psm_cli", "inverse_dynamics_cli", "continuum_cli", "tool_gravity_cli")
+BENCH_MODULES = ("heavy_cli", "psm_cli", "inverse_dynamics_cli", "continuum_cli", "tool_gravity_cli", "real_cli")
 
 
 def _load_estimator(bundle_dir: Path):  # type: ignore[no-untyped-def]
@@ -36,19 +36,25 @@ def static(
     effects: Annotated[str, typer.Option(help="effect set of the 'real' robot")] = "@realistic",
     out_dir: Annotated[Path, typer.Option(help="where the PNG goes")] = Path("runs/bench-static"),
     record: Annotated[bool, typer.Option("--record", help="write the tables to benchmarks/RESULTS.md")] = False,
+    test: Annotated[list[Path] | None, typer.Option("--test", help="your own iiwa7 recording (tau and the true "
+                                                                   "wrench) to score beside the built-in set; "
+                                                                   "repeatable")] = None,
 ) -> None:
     """Seed 000's tables: PFEM vs NN_sim vs NN_retrain on unlevelled-base, iiwa14 transfer, reach, gravity."""
     from rich.console import Console
 
     from service.bench.static import StaticBenchConfig, render_tables, run_static_bench, write_json
+    from service.bench.user_tests import cli_test_recordings
 
+    tests = cli_test_recordings(test, bench="static", robots=("iiwa7",), needs=("wrench",),
+                                needs_any=(("tau", "cur"),))
     console = Console()
     estimators = {}
     specs = nn if nn is not None else _default_nn_bundles()
     for spec in specs:
         name, _, path = spec.partition("=")
         estimators[name] = _load_estimator(Path(path))
-    cfg = StaticBenchConfig(quick=quick, effects=effects, out_dir=out_dir, nn=estimators)
+    cfg = StaticBenchConfig(quick=quick, effects=effects, out_dir=out_dir, nn=estimators, tests=tests)
     with console.status("running the static benchmark (generating evaluation sets, estimating)..."):
         results = run_static_bench(cfg)
     for table in render_tables(results):

@@ -91,7 +91,7 @@ def register(app: typer.Typer) -> None:
             truth = None
             test_rec = None
             if recording is not None:
-                rec = load_recording(recording, robot.id)
+                rec = load_recording(recording, robot)  # the Robot: matched by identity, never re-resolved by id
                 digest = sha256_file(recording)
                 data_notes = [f"recording {recording} sha256={digest} ({rec.n_samples} rows)"]
             else:

@@ -34,7 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from service.estimators.base import JointInputs
+from service.bench.user_tests import TestRecordingError, flagged_fraction, markdown_test_sets, out_of_range_channels
+from service.estimators.base import FLAG_OUT_OF_RANGE, JointInputs
 from service.estimators.sequence import SequenceEstimator
 from service.learning.seq_nets import (
     MAX_ABS_DIFF,
@@ -127,6 +128,9 @@ class ContinuumBenchConfig:
     log: Callable[[str], None] = field(default=lambda s: None, repr=False)
     #: filled by `train_or_load`: (name, from the cache, training seconds when it was trained)
     trained: list[tuple[str, bool, float]] = field(default_factory=list, repr=False)
+    #: the user's recordings (--test: TestRecording, checked by `check_test_recording`): continuum-twin ones are
+    #: scored by Table 1's networks, real-TDCR ones by every leave-one-trial-out fold's networks
+    tests: list[Any] = field(default_factory=list, repr=False)
 
     @property
     def plan(self) -> Plan:
@@ -530,10 +534,13 @@ def run_continuum_bench(bc: ContinuumBenchConfig) -> dict[str, Any]:
                                                             tc(kind), train, val, desc, bc)
     table: dict[str, Any] = {}
     preds_test: dict[str, np.ndarray] = {}
+    test_sets: dict[str, dict[str, Any]] = {"test recording": {}}
     for label, tr in models.items():
         est = tr.estimator()
         p_hold, _ = stream(est, hold_in)
         p_test, flags = stream(est, test_in)
+        test_sets["test recording"][label] = force_metrics(p_test[scored], test.y[scored]) | {
+            "out_of_range": flagged_fraction(flags[scored], FLAG_OUT_OF_RANGE), "out_of_range_channels": ""}
         preds_test[label] = p_test
         bc.log(f"{label}: timing {plan.timing_samples} streaming predictions")
         table[label] = {
@@ -556,6 +563,21 @@ def run_continuum_bench(bc: ContinuumBenchConfig) -> dict[str, Any]:
             p_m, _ = stream(tr.estimator(), sim_inputs(m_rec))
             more[label][str(seed + s)] = {"test": force_metrics(p_m[m_rows], m_y[m_rows]),
                                           "phases": path_phases(p_m[m_rows] - m_y[m_rows], m_rec, m_rows)}
+
+    # --- the user's continuum-twin recordings (--test), scored like the separate recording -----------------------
+    for t in bc.tests:
+        if not is_twin_recording(t.recording):
+            continue
+        rec = t.recording
+        y_t = np.asarray(rec.wrench)[:, :2]
+        rows_t = np.arange(min(plan.window - 1, rec.n_samples - 1), rec.n_samples)
+        test_sets[t.label] = {}
+        for label, tr in models.items():
+            est = tr.estimator()
+            out = est.estimate(sim_inputs(rec))
+            test_sets[t.label][label] = force_metrics(out.wrench[rows_t][:, est.out_cols], y_t[rows_t]) | {
+                "out_of_range": flagged_fraction(out.flags[rows_t], FLAG_OUT_OF_RANGE),
+                "out_of_range_channels": out_of_range_channels(out)}
 
     # --- reversals of the loading path ----------------------------------------------------------------------------
     near = reversal_mask(test.x[:, 2:6])
@@ -621,7 +643,8 @@ def run_continuum_bench(bc: ContinuumBenchConfig) -> dict[str, Any]:
                    "holdout_rows": [a, b], "seeds": {"train": TRAIN_SEED + s, "val": VAL_SEED + s,
                                                      "test": TEST_SEED + s},
                    "train_samples": len(train), "test_samples": len(test)},
-        "table1": table, "more_tests": more, "reversal": reversal, "path_phases": phases, "reversal_control": control,
+        "table1": table, "more_tests": more, "test_sets": test_sets,
+        "reversal": reversal, "path_phases": phases, "reversal_control": control,
         "stand_in": stand_in,
         "reversal_definition": "within 25 samples (0.5 s) after a turning point (> 0.3 N back) of any of the 4 "
                                "measured tensions",
@@ -668,6 +691,9 @@ def run_real(bc: ContinuumBenchConfig, folds: Sequence[int] | None = None) -> di
         return None
     plan = bc.plan
     trials = tdcr.trials()
+    user = [t for t in bc.tests if not is_twin_recording(t.recording)]  # the user's real-TDCR recordings
+    user_preds: dict[str, dict[str, list[np.ndarray]]] = {t.label: {} for t in user}
+    user_flags: dict[str, dict[str, list[Any]]] = {t.label: {} for t in user}
     feature_sets = {"tendons": (tdcr.TDCR_INPUTS, plan.real_kinds),
                     "tendons+angles": (tdcr.TDCR_INPUTS + tuple(("q", k) for k in range(8)), plan.real_angle_kinds)}
     all_y = np.concatenate([t.force for t in trials])
@@ -698,6 +724,10 @@ def run_real(bc: ContinuumBenchConfig, folds: Sequence[int] | None = None) -> di
             w, *_ = np.linalg.lstsq(a, tr.y, rcond=None)
             lin = "linear" if fs == "tendons" else "linear+angles"
             preds[lin][i] = np.concatenate([x_of(trial), np.ones((trial.n_samples, 1))], axis=1) @ w
+            for t in user:
+                x_u = np.stack([tdcr_channels(t.recording)[c][:, k] for c, k in feats], axis=1)
+                user_preds[t.label].setdefault(lin, []).append(np.concatenate([x_u, np.ones((len(x_u), 1))], axis=1)
+                                                               @ w)
             desc = f"tdcr loto fold={i} trials={len(trials)} features={fs}"
             for kind in ks:
                 cfg = SeqNetConfig(kind, n_features=len(feats), window=plan.real_window, deltas=bc.deltas)
@@ -707,6 +737,10 @@ def run_real(bc: ContinuumBenchConfig, folds: Sequence[int] | None = None) -> di
                 model = train_or_load(f"real-{tag}-fold{i}", cfg, tcfg, tr, None, desc, bc)
                 est = model.estimator(tdcr.TDCR_ROBOT, feats)
                 preds[tag][i], _ = stream(est, inputs)
+                for t in user:
+                    out = est.estimate(tdcr_inputs(t.recording))
+                    user_preds[t.label].setdefault(tag, []).append(out.wrench[:, est.out_cols])
+                    user_flags[t.label].setdefault(tag, []).append(out)
         bc.log(f"real data: fold {i + 1}/{len(trials)} ({trial.name}) done")
     pooled, per_trial = {}, {}
     for kind in kinds:
@@ -716,13 +750,95 @@ def run_real(bc: ContinuumBenchConfig, folds: Sequence[int] | None = None) -> di
         per_trial[kind] = {trials[i].name: real_metrics(preds[kind][i], trials[i].force, span) for i in folds}
     best = min(plan.real_kinds, key=lambda k: float(np.mean(pooled[k]["rmse_fraction_of_range"])))
     plot = plot_real(trials, folds, preds, best, bc.out_dir)
+    # The user's recordings: every fold's model (each trained on the other trials) scored on the whole file, the
+    # predictions pooled over the folds (the expected error of one of these models on it).
+    test_sets: dict[str, dict[str, Any]] = {"leave-one-trial-out": {
+        k: pooled[k] | {"out_of_range": None, "out_of_range_channels": ""} for k in kinds if k != "mean"}}
+    for t in user:
+        y_u = tdcr_force(t.recording)
+        test_sets[t.label] = {}
+        for kind, parts in user_preds[t.label].items():
+            outs = user_flags[t.label].get(kind, [])
+            m = real_metrics(np.concatenate(parts), np.concatenate([y_u] * len(parts)), span)
+            m["out_of_range"] = (float(np.mean([flagged_fraction(o.flags, FLAG_OUT_OF_RANGE) for o in outs]))
+                                 if outs else None)
+            m["out_of_range_channels"] = out_of_range_channels(outs[0]) if outs else ""
+            test_sets[t.label][kind] = m
     return {"trials": [t.name for t in trials], "folds": [trials[i].name for i in folds], "span": span.tolist(),
             "window": plan.real_window, "features": ["wire length #0", "wire length #1", "loadcell #0",
                                                      "loadcell #1"], "angles": "8 camera segment angles (+angles)",
             "targets": ["fx", "fy"], "pooled": pooled, "per_trial": per_trial,
             "median_trial_r2": {k: [float(np.nanmedian([per_trial[k][n]["r2"][c] for n in per_trial[k]]))
                                     for c in range(2)] for k in kinds},
-            "plot": plot}
+            "plot": plot, "test_sets": test_sets}
+
+
+# --- the user's recordings (--test) ------------------------------------------------------------------------------
+
+#: Robot id of a real-TDCR recording (service.datasets.continuum_tdcr.TDCR_ROBOT): q = the 8 camera segment angles.
+TDCR_ID = "tdcr-bigyuun"
+
+
+def is_twin_recording(rec: Any) -> bool:
+    return rec.robot == CONTINUUM_ROBOT.id
+
+
+def tdcr_channels(rec: Any) -> dict[str, np.ndarray]:
+    """A real-TDCR recording's feature channels as the real-data models read them (wire lengths, load cells, angles)."""
+    return {"tendon_pos": np.asarray(rec.tendon_pos), "tendon_tension": np.asarray(rec.tendon_tension),
+            "q": np.asarray(rec.q)}
+
+
+def tdcr_inputs(rec: Any) -> JointInputs:
+    from service.datasets import continuum_tdcr as tdcr
+
+    return JointInputs.build(tdcr.TDCR_ROBOT, rec.q, tendon_pos=rec.tendon_pos,  # type: ignore[arg-type]
+                             tendon_tension=rec.tendon_tension, t=rec.t)
+
+
+def tdcr_force(rec: Any) -> np.ndarray:
+    """The target force fx, fy [N, 2] (raw F/T units): the x_ft_fx, x_ft_fy columns, else the wrench's f_x, f_y."""
+    if "x_ft_fx" in rec.extra and "x_ft_fy" in rec.extra:
+        return np.stack([rec.extra["x_ft_fx"], rec.extra["x_ft_fy"]], axis=1)
+    return np.asarray(rec.wrench)[:, :2]
+
+
+def check_test_recording(rec: Any, path: Any, real: bool) -> None:
+    """Refuse a --test recording this bench cannot score (TestRecordingError says what to change)."""
+    if rec.tendon_pos is None or rec.tendon_tension is None:
+        raise TestRecordingError(path, "has no tendon_pos / tendon_tension columns: the models read them")
+    if is_twin_recording(rec):
+        if rec.wrench is None:
+            raise TestRecordingError(path, "has no wrench columns (the true tip force f_x, f_y)")
+        if rec.n_tendons < 4:
+            raise TestRecordingError(path, f"has {rec.n_tendons} tendons; the twin's networks read 4")
+        return
+    if rec.robot != TDCR_ID:
+        raise TestRecordingError(path, f"records robot {rec.robot!r}; `wrench bench continuum` scores recordings "
+                                       f"of the continuum twin ('continuum') or the real TDCR ({TDCR_ID!r})")
+    if not real:
+        raise TestRecordingError(path, "is a real-TDCR recording: drop --no-real, the real-data models score it")
+    if rec.n_tendons < 2 or rec.dof != 8:
+        raise TestRecordingError(path, f"has {rec.n_tendons} tendons and {rec.dof} joints; the real TDCR's models "
+                                       "read 2 wire lengths, 2 load cells and the 8 camera segment angles (q)")
+    if rec.wrench is None and not ("x_ft_fx" in rec.extra and "x_ft_fy" in rec.extra):
+        raise TestRecordingError(path, "has neither x_ft_fx, x_ft_fy nor wrench columns (the measured tip force)")
+
+
+def user_sets_markdown(title: str, sets: dict[str, dict[str, Any]], real: bool) -> str:
+    """The built-in test set(s) and the user's recordings in one table."""
+    rows = []
+    for set_name, models in sets.items():
+        for k, m in models.items():
+            share = m.get("out_of_range")
+            cells = ([f"{m['rmse_fraction_of_range'][0]:.3f}", f"{m['rmse_fraction_of_range'][1]:.3f}",
+                      f"{m['r2'][0]:.2f}", f"{m['r2'][1]:.2f}"] if real else
+                     [_f(m["rmse"]["f_x"]), _f(m["rmse"]["f_y"]), _f(m["rmse"]["|F|"])])
+            rows.append([set_name, label_of(k) if real else k, *cells,
+                         "" if share is None else f"{100 * share:.0f}%", m.get("out_of_range_channels", "")])
+    cols = (["test set", "estimator", "fx RMSE / range", "fy RMSE / range", "R² fx", "R² fy"] if real else
+            ["test set", "estimator", "F_x RMSE N", "F_y RMSE N", "abs F RMSE N"])
+    return markdown_test_sets(title, [*cols, "out of range", "channels out"], rows)
 
 
 # --- plots ----------------------------------------------------------------------------------------------------------
@@ -979,6 +1095,15 @@ def render_markdown(res: dict[str, Any]) -> str:
                      f"{m['mae'][1]:.1f} | {m['rmse_fraction_of_range'][0]:.3f} | "
                      f"{m['rmse_fraction_of_range'][1]:.3f} | {m['r2'][0]:.2f} | {m['r2'][1]:.2f} | "
                      f"{med[0]:.2f}, {med[1]:.2f} |")
+    if len(res.get("test_sets", {})) > 1:
+        L += ["", user_sets_markdown("**Test sets (twin)** — Table 1's networks on the separate test recording and "
+                                     "on your recordings (--test), scored once the window is full; share of "
+                                     "samples outside the training envelope", res["test_sets"], real=False)]
+    if real and len(real.get("test_sets", {})) > 1:
+        L += ["", user_sets_markdown("**Test sets (real TDCR)** — the pooled leave-one-trial-out predictions and "
+                                     "your recordings (--test) scored by every fold's networks, pooled over the "
+                                     "folds; share of samples outside the training envelope", real["test_sets"],
+                                     real=True)]
     L.append("")
     tr = res.get("training")
     timing = f"Run time {res['seconds'] / 60:.1f} min"

@@ -26,17 +26,38 @@ def register(app: typer.Typer) -> None:
         threads: Annotated[int, typer.Option(help="torch threads for training (<= 2)")] = 1,
         out_dir: Annotated[Path, typer.Option(help="where the PNGs and the cache go")] = Path("runs/bench-continuum"),
         write_results: Annotated[bool, typer.Option(help="record a full run in benchmarks/RESULTS.md")] = True,
+        test: Annotated[list[Path] | None, typer.Option("--test", help="your own recording of the continuum twin "
+                                                                       "(tendons, true tip force) or of the real "
+                                                                       "TDCR (tdcr-bigyuun: wire lengths, load "
+                                                                       "cells, 8 camera angles as q, x_ft_fx/fy), "
+                                                                       "scored beside the built-in sets; "
+                                                                       "repeatable")] = None,
     ) -> None:
         """Seed 004 Table 1 and Figs. 6-10 on the continuum twin: MLP vs SRN/LSTM/GRU/TCN, decoupled, real TDCR."""
         from rich.console import Console
         from rich.markdown import Markdown
 
-        from service.bench.continuum import ContinuumBenchConfig, render_markdown, run_continuum_bench, write_json
+        from service.bench.continuum import (
+            ContinuumBenchConfig,
+            check_test_recording,
+            render_markdown,
+            run_continuum_bench,
+            write_json,
+        )
+        from service.bench.user_tests import TestRecordingError, cli_test_recordings
 
+        # The real TDCR has no shipped description: its recordings are read without resolving the robot.
+        tests = cli_test_recordings(test, bench="continuum", validate_robot=False)
+        for t in tests:
+            try:
+                check_test_recording(t.recording, t.path, real)
+            except TestRecordingError as err:
+                typer.echo(f"error: {err}", err=True)
+                raise typer.Exit(code=2) from None
         console = Console()
         cfg = ContinuumBenchConfig(quick=quick, seed=seed, effects=effects, deltas=deltas, epochs=epochs,
                                    threads=min(2, max(1, threads)), real=real, reuse=reuse, out_dir=out_dir,
-                                   log=lambda s: console.log(s))
+                                   log=lambda s: console.log(s), tests=tests)
         res = run_continuum_bench(cfg)
         body = render_markdown(res)
         console.print(Markdown(body))

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from service.bench.user_tests import WRENCH_MAE_COLUMNS, markdown_test_sets, wrench_mae_entry, wrench_mae_rows
 from service.estimators.base import JointInputs
 from service.estimators.kalman import KalmanParams, episode_slices
 from service.estimators.residual import ResidualEstimator
@@ -88,6 +89,7 @@ class HeavyBenchConfig:
     threads: int = 1
     log: Any = None
     extra: dict[str, Any] = field(default_factory=dict)
+    tests: list[Any] = field(default_factory=list)  # the user's heavy6 recordings (--test: TestRecording), checked
 
     def resolved(self) -> HeavyBenchConfig:
         q = self.quick
@@ -97,7 +99,7 @@ class HeavyBenchConfig:
             samples_per_epoch=self.samples_per_epoch, window=self.window,
             timing_samples=self.timing_samples or (1000 if q else 5000), seed=self.seed,
             timing_repeats=self.timing_repeats, reuse=self.reuse, out_dir=self.out_dir,
-            threads=self.threads, log=self.log, extra=self.extra)
+            threads=self.threads, log=self.log, extra=self.extra, tests=self.tests)
 
 
 def heavy_recording(robot: Robot, effects: str | list[Any], free: int, contact: int, seed: int,
@@ -242,12 +244,20 @@ def run_heavy_bench(cfg: HeavyBenchConfig) -> dict[str, Any]:
     truth = np.asarray(test.wrench)[test_rows]
     payload = np.asarray(test.extra["x_payload_kg"])[test_rows]
     preds, mae, flags = {}, {}, {}
+    test_sets: dict[str, dict[str, Any]] = {"test recording": {}}
     for name, est in ests.items():
         out = run_by_episode(est, test, robot, test_rows)
+        test_sets["test recording"][name] = wrench_mae_entry(out, truth)
         preds[name] = out.wrench
         mae[name] = mae_by_payload(out.wrench, truth, payload)
         flags[name] = {"near_singular": int(np.sum(out.flags & 1)), "out_of_range": int(np.sum((out.flags & 2) > 0)),
                        "warming_up": int(np.sum((out.flags & 4) > 0))}
+    for t in cfg.tests:  # the user's recordings: contact rows (x_phase = 1) where marked, else every row
+        rec = t.recording
+        rows = contact_rows(rec) if "x_phase" in rec.extra else np.ones(rec.n_samples, dtype=bool)
+        assert rec.wrench is not None  # checked when the file was read
+        test_sets[t.label] = {name: wrench_mae_entry(run_by_episode(est, rec, robot, rows), rec.wrench[rows])
+                              for name, est in ests.items()}
     # The mapping alone: the true external torque through the same damped J^-T (the trajectory runs near the wrist
     # singularity q5 = 0, where the damping attenuates the weak wrench direction): a floor no method can beat.
     from service.estimators.residual import damped_wrench
@@ -292,6 +302,7 @@ def run_heavy_bench(cfg: HeavyBenchConfig) -> dict[str, Any]:
         "method5_over_method2": {str(int(m)): v for m, v in ratio.items()},
         "timing": timing,
         "flags": flags,
+        "test_sets": test_sets,
         "mapping_floor": {"mae": {str(int(m)): v for m, v in floor.items()},
                           "avg": {str(int(m)): float(np.mean(v)) for m, v in floor.items()},
                           "singular_ratio_min": float(ratio_s.min()), "singular_ratio_max": float(ratio_s.max())},
@@ -524,6 +535,12 @@ def render_markdown(res: dict[str, Any]) -> str:
             cells.append(f"{value:.3f}" + (f" / {paper[i]:g}" if paper else ""))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     lines.append("")
+    if len(res.get("test_sets", {})) > 1:  # the user's recordings (--test) beside the built-in test recording
+        lines.append(markdown_test_sets("**Test sets** — mean absolute error of the flange wrench, mean over the "
+                                        "force and the moment axes, and the share of samples outside the "
+                                        "networks' training envelope", WRENCH_MAE_COLUMNS,
+                                        wrench_mae_rows(res["test_sets"])))
+        lines.append("")
     lines.append("Methods: " + "; ".join(f"{k}: {v}" for k, v in METHOD_DESCRIPTION.items()) + ".")
     lines.append("")
     lines.append("Plots (seed 001 Figs. 5-7): " + ", ".join(f"`{p}`" for p in res["plots"]))

@@ -24,16 +24,21 @@ def register(app: typer.Typer) -> None:
         reuse: Annotated[bool, typer.Option(help="reuse the models of an earlier run with the same settings "
                                                  "(OUT_DIR/models)")] = False,
         write_results: Annotated[bool, typer.Option(help="record a full run in benchmarks/RESULTS.md")] = True,
+        test: Annotated[list[Path] | None, typer.Option("--test", help="your own heavy6 recording (q, qd, motor "
+                                                                       "currents, the true wrench) to score beside "
+                                                                       "the built-in test; repeatable")] = None,
     ) -> None:
         """Seed 001 Tables 8-12: identified model vs GRU vs CNN-GRU, with and without Kalman, on heavy6."""
         from rich.console import Console
         from rich.markdown import Markdown
 
         from service.bench.heavy import HeavyBenchConfig, render_markdown, run_heavy_bench, write_json
+        from service.bench.user_tests import cli_test_recordings
 
+        tests = cli_test_recordings(test, bench="heavy", robots=("heavy6",), needs=("cur", "wrench"))
         console = Console()
         cfg = HeavyBenchConfig(quick=quick, effects=effects, epochs=epochs, seed=seed, threads=min(2, threads),
-                               out_dir=out_dir, reuse=reuse, log=lambda s: console.log(s))
+                               out_dir=out_dir, reuse=reuse, log=lambda s: console.log(s), tests=tests)
         res = run_heavy_bench(cfg)
         body = render_markdown(res)
         console.print(Markdown(body))

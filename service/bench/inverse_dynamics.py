@@ -20,13 +20,18 @@ GPML's rigid-body model, which used the manufacturer's parameters; per-joint MLP
 of seed 002 (L2 chosen on the early-stopping rows from 1e-4, 1e-5, 1e-6); the GRU of seed 001 over a window of 16
 samples (20,000 random training windows per epoch). Metric: normalised MSE per joint on held-out rows, MSE /
 variance of the held-out targets (GPML's standardised MSE).
+
+User recordings (`--test REC`, repeatable, with one --dataset): 7-joint recordings with q, qd and tau, scored by the
+same models beside the built-in test sets (every row, the sequence models over each episode in order). qdd: the
+recorded one, except for Baxter (and any recording without it), where it is the Savitzky-Golay derivative of qd as
+above, so the models see what they were trained on.
 """
 
 from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +57,7 @@ class IDBenchConfig:
     threads: int = 1
     out_dir: Path = Path("runs/bench-inverse-dynamics")
     log: Any = None
+    tests: list[Any] = field(default_factory=list)  # the user's recordings (--test: TestRecording), checked
 
 
 def nmse(pred: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -192,12 +198,53 @@ def load_split(dataset: str) -> Split:
     raise ValueError(f"unknown dataset {dataset!r}; known: {', '.join(DATASETS)}")
 
 
+#: Joints of every dataset's arm (SARCOS, Barrett WAM, Baxter's left arm): what a --test recording must have.
+DATASET_JOINTS = 7
+#: Savitzky-Golay window of the qdd derivative (samples): an episode needs at least this many rows.
+SAVGOL_WINDOW = 15
+
+
+def user_test_set(rec: Any, dataset: str, path: Any = "") -> dict[str, Any]:
+    """A user recording as a test set of `dataset`'s split: X = [q, qd, qdd], Y = tau, every row scored.
+
+    Raises TestRecordingError when it cannot be one (no tau, wrong joint count, an episode too short for the qdd
+    derivative), so the command can refuse it before training.
+    """
+    from service import datasets as ds
+    from service.bench.user_tests import TestRecordingError
+
+    if rec.tau is None:
+        raise TestRecordingError(path, "has no tau columns (measured joint torques): the models predict them")
+    if rec.dof != DATASET_JOINTS:
+        raise TestRecordingError(path, f"has {rec.dof} joints; the {dataset} models take {DATASET_JOINTS}")
+    q, qd, ep = np.asarray(rec.q), np.asarray(rec.qd), np.asarray(rec.episode)
+    derive = dataset == "baxter" or rec.qdd is None
+    if derive:
+        qdd = np.empty_like(qd)
+        for e in np.unique(ep):
+            rows = np.flatnonzero(ep == e)
+            if rows.size < SAVGOL_WINDOW:
+                raise TestRecordingError(path, f"episode {int(e)} has {rows.size} samples; the qdd derivative needs "
+                                               f"at least {SAVGOL_WINDOW} (record qdd, or longer episodes)")
+            dt = np.diff(np.asarray(rec.t)[rows])
+            qdd[rows] = ds.savgol_derivative(qd[rows], 1.0 / float(np.median(dt)))
+    else:
+        qdd = np.asarray(rec.qdd)
+    n = rec.n_samples
+    how = "qdd by Savitzky-Golay from qd" if derive else "recorded qdd"
+    return {"X": np.concatenate([q, qd, qdd], axis=1), "Y": np.asarray(rec.tau), "ep": ep,
+            "score": np.ones(n, dtype=bool), "sequential": True,
+            "note": f"your recording {path}: {n} rows, {len(np.unique(ep))} episodes, {how}"}
+
+
 def run_inverse_dynamics_bench(cfg: IDBenchConfig) -> dict[str, Any]:
     from service.learning.train_residual import TrainConfig, train_network, train_network_l2
 
     log = cfg.log or (lambda s: None)
     t0 = time.time()
     split = load_split(cfg.dataset)
+    for t in cfg.tests:  # the user's recordings: further test sets, scored like the built-in ones
+        split.tests[t.label] = user_test_set(t.recording, split.name, t.path)
     mlp_epochs = cfg.mlp_epochs or (30 if cfg.quick else 300)
     gru_epochs = cfg.gru_epochs or (5 if cfg.quick else 60)
     n = split.Y_train.shape[1]

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +66,7 @@ class PSMBenchConfig:
     threads: int = 1
     out_dir: Path = Path("runs/bench-psm")
     log: Any = None
+    tests: list[Any] = field(default_factory=list)  # the user's PSM recordings (--test: TestRecording), checked
 
 
 def nrmse_pct(pred: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -336,6 +337,7 @@ def run_psm_bench(cfg: PSMBenchConfig) -> dict[str, Any]:
                         "tool_point_nrmse_pct": nrmse_pct(f_tip, f_true).tolist(),
                         "tool_point_rmse_n": np.sqrt(np.mean((f_tip - f_true) ** 2, axis=0)).tolist()}
 
+    test_sets = psm_test_sets(robot, ests, table1, table2, cfg.tests)
     log("Table III: palpation stiffness")
     table3 = {}
     f_est_palp = {}
@@ -358,8 +360,58 @@ def run_psm_bench(cfg: PSMBenchConfig) -> dict[str, Any]:
         "training": info,
         "identified": {"fc": ident.fc.tolist(), "fv": ident.fv.tolist()},
         "paper": {"table_I": PAPER_TABLE_I, "table_II": PAPER_TABLE_II, "table_III": PAPER_TABLE_III},
-        "plots": plots, "seconds": time.time() - t0,
+        "plots": plots, "seconds": time.time() - t0, "test_sets": test_sets,
     }
+
+
+PSM_TEST_SET_COLUMNS = ("test set", "model", "samples", "torque NRMSE %", "force NRMSE %", "out of range",
+                        "channels out")
+
+
+def psm_test_sets(robot: Robot, ests: dict[str, Any], table1: dict[str, Any], table2: dict[str, Any],
+                  tests: list[Any]) -> dict[str, dict[str, dict[str, Any]]]:
+    """The built-in free / contact sets (Tables I, II) and the user's recordings with the same two metrics.
+
+    A user recording: joint-torque NRMSE* on its rows without contact (no wrench column, or a zero wrench) and the
+    base-axes force NRMSE over every row where the true wrench is recorded (Table II scores its contact episodes
+    with their free gaps the same way).
+    """
+    from service.bench.user_tests import out_of_range_channels
+    from service.estimators.base import FLAG_OUT_OF_RANGE
+    from service.learning.train_residual import measured, run_by_episode
+
+    sets: dict[str, dict[str, dict[str, Any]]] = {"free (Table I)": {}, "contact (Table II)": {}}
+    for name in ests:
+        sets["free (Table I)"][name] = {"torque_nrmse_pct": float(np.mean(table1[name]["nrmse_pct"]))}
+        sets["contact (Table II)"][name] = {"force_nrmse_pct": float(np.mean(table2[name]["nrmse_pct"]))}
+    for t in tests:
+        rec = t.recording
+        y = measured(robot, rec, "tau")
+        free = (np.ones(rec.n_samples, dtype=bool) if rec.wrench is None
+                else ~np.any(np.asarray(rec.wrench) != 0, axis=1))
+        sets[t.label] = {}
+        for name, est in ests.items():
+            out = run_by_episode(est, rec, robot)
+            assert out.tau_ext is not None
+            e: dict[str, Any] = {"samples": int(rec.n_samples),
+                                 "out_of_range": float(np.mean((out.flags & FLAG_OUT_OF_RANGE) > 0)),
+                                 "out_of_range_channels": out_of_range_channels(out)}
+            if free.sum() > 1:
+                e["torque_nrmse_pct"] = float(np.mean(nrmse_pct((y + out.tau_ext)[free], y[free])))
+            if rec.wrench is not None and not free.all():
+                f_true = force_base(robot, rec.q, rec.wrench)
+                e["force_nrmse_pct"] = float(np.mean(nrmse_pct(force_base(robot, rec.q, out.wrench), f_true)))
+            sets[t.label][name] = e
+    return sets
+
+
+def psm_test_set_rows(sets: dict[str, dict[str, dict[str, Any]]]) -> list[list[str]]:
+    def cell(e: dict[str, Any], key: str, fmt: str = "{:.2f}") -> str:
+        return fmt.format(e[key]) if key in e else ""
+
+    return [[set_name, LABELS.get(name, name), cell(e, "samples", "{}"), cell(e, "torque_nrmse_pct"),
+             cell(e, "force_nrmse_pct"), cell(e, "out_of_range", "{:.0%}"), e.get("out_of_range_channels", "")]
+            for set_name, models in sets.items() for name, e in models.items()]
 
 
 def plot_psm(robot: Robot, free: Recording, y_free: np.ndarray, pred_free: dict[str, np.ndarray],
@@ -488,6 +540,14 @@ def render_markdown(res: dict[str, Any]) -> str:
                  f" | {pp[0]} / {pp[1]} |")
     if "diagnosis" in res:
         L += _diagnosis_markdown(res)
+    if len(res.get("test_sets", {})) > 2:  # the user's recordings (--test) beside the free and contact sets
+        from service.bench.user_tests import markdown_test_sets
+
+        L += ["", markdown_test_sets(
+            "**Test sets** — mean over the joints of the joint-torque NRMSE* (%, Table I's metric, on the rows "
+            "without contact) and mean over x, y, z of the base-axes force NRMSE (%, Table II's, where the true "
+            "wrench is recorded); share of samples outside the networks' training envelope",
+            PSM_TEST_SET_COLUMNS, psm_test_set_rows(res["test_sets"]))]
     L += ["", "Plots (seed 002 Figs. 7, 9, 11): " + ", ".join(f"`{p}`" for p in res["plots"])]
     return "\n".join(L)
 

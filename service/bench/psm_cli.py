@@ -20,6 +20,9 @@ def register(app: typer.Typer) -> None:
         threads: Annotated[int, typer.Option(help="torch threads for training (<= 2)")] = 1,
         out_dir: Annotated[Path, typer.Option(help="where the PNGs go")] = Path("runs/bench-psm"),
         write_results: Annotated[bool, typer.Option(help="record a full run in benchmarks/RESULTS.md")] = True,
+        test: Annotated[list[Path] | None, typer.Option("--test", help="your own PSM recording (q, qd, tau; the "
+                                                                       "true wrench for the force metric) to score "
+                                                                       "beside the built-in sets; repeatable")] = None,
     ) -> None:
         """Seed 002 Tables I-III: per-joint vs single network vs identified model on the dVRK PSM twin."""
         from rich.console import Console
@@ -27,10 +30,12 @@ def register(app: typer.Typer) -> None:
 
         from service.bench.psm import PSMBenchConfig, render_markdown, run_psm_bench, write_json
         from service.bench.results import write_results_section
+        from service.bench.user_tests import cli_test_recordings
 
+        tests = cli_test_recordings(test, bench="psm", robots=("psm",), needs=("tau",))
         console = Console()
         cfg = PSMBenchConfig(quick=quick, effects=effects, epochs=epochs, sequence=sequence, seed=seed,
-                             threads=min(2, threads), out_dir=out_dir, log=lambda s: console.log(s))
+                             threads=min(2, threads), out_dir=out_dir, log=lambda s: console.log(s), tests=tests)
         res = run_psm_bench(cfg)
         body = render_markdown(res)
         console.print(Markdown(body))

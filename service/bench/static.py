@@ -7,6 +7,9 @@ Data (all generated here with fixed seeds, never used in training):
 Estimators: PFEM (pinv(J^T), seed 000 eq. 4), DLS, NN_sim and NN_retrain (static-dnn bundles).
 Tables: median absolute error per axis and % reduction vs PFEM; force RMSE by reach bin and > 10 N outliers (seed
 000 Fig. 6B); gravity-model error per joint (Fig. 4); interval coverage per axis; single-sample ONNX latency.
+User recordings (`--test REC`, iiwa7 with tau and the true wrench) are scored by the same estimators on their loaded
+rows (x_loaded = 1 where the column exists, else every row) and listed beside the unlevelled-base set, with the
+share of samples outside the networks' training envelope and the channels that leave it.
 """
 
 from __future__ import annotations
@@ -19,7 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from service.estimators.base import Estimator, JointInputs
+from service.bench.user_tests import TEST_SET_COLUMN, TestRecording, out_of_range_channels
+from service.estimators.base import FLAG_OUT_OF_RANGE, Estimator, JointInputs
 from service.estimators.gravity import NominalGravity, PointMassGravity, RegressorGravity
 from service.estimators.jacobian import JacobianEstimator
 from service.physics.core import Physics
@@ -45,6 +49,7 @@ class StaticBenchConfig:
     gravity_fit_poses: int = 500  # seed 000 §2.4: N = 500 from the six base orientations
     out_dir: Path = Path("runs/bench-static")
     nn: dict[str, Estimator] = field(default_factory=dict)
+    tests: list[TestRecording] = field(default_factory=list)  # the user's recordings (--test), checked already
 
 
 def _loaded(rec: Recording) -> np.ndarray:
@@ -194,6 +199,14 @@ def run_static_bench(cfg: StaticBenchConfig) -> dict[str, Any]:
         entry["force_reduction"] = float(1 - med[:3].mean() / pf[:3].mean())
         entry["moment_reduction"] = float(1 - med[3:].mean() / pf[3:].mean())
     results["unlevelled"] = table
+    test_sets = {"unlevelled-base": _test_set_entry(outs, truth)}
+    for t in cfg.tests:
+        rec = t.recording
+        rows = _loaded(rec) if "x_loaded" in rec.extra else np.ones(rec.n_samples, dtype=bool)
+        assert rec.wrench is not None  # checked when the file was read
+        t_outs = _estimate_all(estimators, JointInputs.from_recording(rec.slice(rows), iiwa7))
+        test_sets[t.label] = {"path": str(t.path)} | _test_set_entry(t_outs, rec.wrench[rows])
+    results["test_sets"] = test_sets
 
     # --- transfer to iiwa14 ------------------------------------------------------------------------------------
     n_tr = 40 if cfg.quick else cfg.transfer_poses_per_mass
@@ -237,6 +250,41 @@ def run_static_bench(cfg: StaticBenchConfig) -> dict[str, Any]:
     results["latency"] = lat
     results["plot"] = str(plot_reach(outs, truth, reach_mm, cfg.out_dir / "error_vs_reach.png"))
     return results
+
+
+def _test_set_entry(outs: dict[str, Any], truth: np.ndarray) -> dict[str, Any]:
+    """Per estimator: median |error| per axis, reductions vs PFEM, coverage, share out of the training envelope."""
+    entry: dict[str, Any] = {"samples": int(truth.shape[0]), "estimators": {}}
+    pf = median_abs_error(outs["PFEM"].wrench - truth)
+    for name, out in outs.items():
+        err = out.wrench - truth
+        med = median_abs_error(err)
+        e: dict[str, Any] = {"median_abs": med.tolist(), "force_reduction": float(1 - med[:3].mean() / pf[:3].mean()),
+                             "moment_reduction": float(1 - med[3:].mean() / pf[3:].mean()),
+                             "out_of_range": float(np.mean((out.flags & FLAG_OUT_OF_RANGE) > 0)),
+                             "out_of_range_channels": out_of_range_channels(out)}
+        if out.sigma is not None:
+            e["coverage"] = np.mean(np.abs(err) <= out.sigma, axis=0).tolist()
+        entry["estimators"][name] = e
+    return entry
+
+
+def _test_set_rows(results: dict[str, Any]) -> list[list[str]]:
+    rows = []
+    for set_name, entry in results.get("test_sets", {}).items():
+        for name, e in entry["estimators"].items():
+            cov = e.get("coverage")
+            med = e["median_abs"]
+            rows.append([set_name, name, f"{np.mean(med[:3]):.3f}", f"{np.mean(med[3:]):.3f}",
+                         f"{100 * e['force_reduction']:.0f}%", "" if cov is None else f"{min(cov):.2f}-{max(cov):.2f}",
+                         f"{100 * e['out_of_range']:.0f}%", e["out_of_range_channels"]])
+    return rows
+
+
+TEST_SET_COLUMNS = (TEST_SET_COLUMN, "estimator", "force N", "moment N·m", "force red.", "90% cover", "out of range",
+                    "channels out")
+TEST_SET_TITLE = ("test sets: mean over axes of the median absolute error, force reduction vs PFEM, coverage of the "
+                  "90 % intervals, share of samples outside the training envelope")
 
 
 def transfer_recording(robot: Robot, poses_per_mass: int, effects: str) -> Recording:
@@ -321,6 +369,13 @@ def render_tables(results: dict[str, Any]) -> list[Any]:
     for name, g in results["gravity"]["per_joint"].items():
         t.add_row(name, *[f"{m:.3f} ({i:.3f})" for m, i in zip(g["median_Nm"], g["iqr_Nm"], strict=True)])
     tables.append(t)
+    if len(results.get("test_sets", {})) > 1:  # user recordings were given
+        t = Table(title=TEST_SET_TITLE)
+        for col in TEST_SET_COLUMNS:
+            t.add_column(col)
+        for row in _test_set_rows(results):
+            t.add_row(*row)
+        tables.append(t)
     t = Table(title="single-sample latency (µs)")
     t.add_column("what")
     t.add_column("µs")
@@ -366,6 +421,11 @@ def results_markdown(results: dict[str, Any]) -> str:
     for name, g in results["gravity"]["per_joint"].items():
         lines.append(f"| {name} | " + " | ".join(f"{m:.3f} ({i:.3f})" for m, i in
                                                   zip(g["median_Nm"], g["iqr_Nm"], strict=True)) + " |")
+    if len(results.get("test_sets", {})) > 1:
+        from service.bench.user_tests import markdown_test_sets
+
+        lines += ["", markdown_test_sets(TEST_SET_TITLE[0].upper() + TEST_SET_TITLE[1:] + ":", TEST_SET_COLUMNS,
+                                         _test_set_rows(results))]
     lines += ["", f"Fitted point masses w (kg): {', '.join(f'{w:.3f}' for w in results['gravity']['weights_kg'])}",
               "", "| latency | µs |", "|---|---|"]
     lines += [f"| {k} | {v:.1f} |" for k, v in results["latency"].items()]

@@ -26,7 +26,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -79,6 +79,7 @@ class ToolBenchConfig:
     sensor: Any = None  # SensorSideEffects; None: the defaults
     max_iter: int = 1500
     calibration_vias: int = 24  # calibration poses of the training recording (pushes: ~2 min; the test keeps 8)
+    tests: list[Any] = field(default_factory=list)  # the user's recordings (--test: TestRecording), checked
 
     def n(self, full: int, quick: int, value: int | None) -> int:
         return value if value is not None else (quick if self.quick else full)
@@ -376,6 +377,15 @@ def run_tool_bench(cfg: ToolBenchConfig, log: Callable[[str], None] = lambda s: 
                             "batch_time_s": serve_time, "single_sample_latency_us": float(np.median(lat) * 1e6)}
     log(f"calibration done; best network {best_label}")
 
+    # --- the user's recordings (--test) beside the test recording ------------------------------------------------
+    gravity_models: dict[str, Callable[[Any], np.ndarray]] = {"curve fit (eq. 4)": cf_predict,
+                                                               "physical": phys_predict}
+    for label in LABELS:
+        gravity_models[f"network {label}"] = lambda d, net=best_nets[label]: net.predict(d.features(rep))
+    built_in = {"curve fit (eq. 4)": results["curve_fit"]["test"], "physical": results["physical"]["test"]}
+    built_in |= {f"network {label}": nets[label]["best_by_validation"]["test"] for label in LABELS}
+    results["test_sets"] = tool_test_sets(robot, gravity_models, built_in, X_tr, rep, cfg.tests)
+
     # --- real data -------------------------------------------------------------------------------------------------
     if cfg.real:
         from service.datasets.ft_gravity import available
@@ -391,6 +401,47 @@ def run_tool_bench(cfg: ToolBenchConfig, log: Callable[[str], None] = lambda s: 
                                   served.wrench, best_label)
     results["seconds"] = time.perf_counter() - t_start
     return results
+
+
+def tool_test_sets(robot: Any, models: dict[str, Callable[[Any], np.ndarray]], built_in: dict[str, Any],
+                   X_train: np.ndarray, rep: str, tests: list[Any]) -> dict[str, dict[str, Any]]:
+    """Gravity-identification error (reading vs predicted tool gravity) on the user's recordings.
+
+    Scored rows: x_phase < 0.5 where the column exists (the identification phase), else the rows whose true
+    wrench is zero where one is recorded, else every row: the rows with nothing but the tool on the sensor. The
+    networks' training envelope is the min/max of their orientation features in training.
+    """
+    from service.bench.user_tests import channels_out
+    from service.estimators.envelope import InputEnvelope
+    from service.estimators.tool_gravity import feature_names
+    from service.learning.train_tool import tool_data
+
+    sets: dict[str, dict[str, Any]] = {"test recording": {k: dict(v) for k, v in built_in.items()}}
+    envelope = InputEnvelope(tuple(feature_names(rep)), X_train.min(axis=0), X_train.max(axis=0))
+    for t in tests:
+        rec = t.recording
+        data = tool_data(robot, rec)
+        if "x_phase" in rec.extra:
+            rows = np.flatnonzero(np.asarray(rec.extra["x_phase"]) < 0.5)
+        elif rec.wrench is not None:
+            rows = np.flatnonzero(~np.any(np.asarray(rec.wrench) != 0, axis=1))
+        else:
+            rows = np.arange(rec.n_samples)
+        if rows.size < 2:
+            sets[t.label] = {}
+            continue
+        d = data.subset(rows)
+        mask = envelope.mask(d.features(rep))
+        share = float(mask.any(axis=1).mean())
+        sets[t.label] = {}
+        for name, fn in models.items():
+            pred = fn(d)
+            axes = AXES6[:3] if name.startswith("curve fit") else AXES6
+            m = regression_metrics(pred, d.ft, axes) | {"samples": int(rows.size)}
+            if name.startswith("network"):
+                m |= {"out_of_range": share, "out_of_range_channels": channels_out(mask, envelope.channels)}
+            sets[t.label][name] = m
+    return sets
 
 
 def _in_memory_estimator(robot: Any, trained: Any, cal: Calibration) -> ToolGravityEstimator:
@@ -591,6 +642,21 @@ def render_markdown(res: dict[str, Any]) -> str:
              f"them early-stopping blocks); test recording seed {d['test_recording']['seed']}: "
              f"{d['test_recording']['identification']:,} samples. Networks: input `{res['representation']}`, "
              f"outputs 3 forces + 3 moments, tanh, L-BFGS, {res['repeats']} seeds each (mean ± std).")
+    if len(res.get("test_sets", {})) > 1:  # the user's recordings (--test) beside the test recording
+        from service.bench.user_tests import markdown_test_sets
+
+        rows = []
+        for set_name, models in res["test_sets"].items():
+            for name, m in models.items():
+                share = m.get("out_of_range")
+                moments = "" if "m_x" not in m["rmse"] else f"{1000 * np.mean([m['rmse'][a] for a in AXES6[3:]]):.1f}"
+                rows.append([set_name, name, f"{m['force_rmse_sum']:.3f}", f"{m['force_rmse_vector']:.3f}", moments,
+                             "" if share is None else f"{100 * share:.0f}%", m.get("out_of_range_channels", "")])
+        L += ["", markdown_test_sets("**Test sets** — gravity identification on the twin's test recording and on "
+                                     "your recordings (--test): force RMSE sum and vector (N), mean moment RMSE "
+                                     "(mN·m), share of samples outside the networks' training envelope",
+                                     ["test set", "model", "force RMSE sum", "vec", "moment RMSE", "out of range",
+                                      "channels out"], rows)]
     L.append("")
     L.append("**Gravity identification, test recording** (force RMSE N per axis; 'sum' = seed 003's norm figure, "
              "the sum of the three; 'vec' = RMSE of the force error vector; moments mN·m):")

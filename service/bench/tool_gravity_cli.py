@@ -21,12 +21,19 @@ def register(app: typer.Typer) -> None:
         results: Annotated[bool | None, typer.Option(help="write the benchmarks/RESULTS.md section (default: "
                                                           "full runs only)")] = None,
         out_dir: Annotated[Path, typer.Option(help="where the plots go")] = Path("runs/bench-tool"),
+        test: Annotated[list[Path] | None, typer.Option("--test", help="your own lwr4 recording with the F/T "
+                                                                       "reading (ft_*), scored beside the test "
+                                                                       "recording; repeatable")] = None,
     ) -> None:
         """Seed 003: eq. 4 curve fit vs the physical model vs the eight networks of Table 2; SVD calibration."""
         import sys
 
         from rich.console import Console
         from rich.markdown import Markdown
+
+        from service.bench.user_tests import cli_test_recordings
+
+        tests = cli_test_recordings(test, bench="tool", robots=("lwr4",), needs=("ft",))
 
         from service.bench.tool_gravity import (
             ToolBenchConfig,
@@ -38,7 +45,7 @@ def register(app: typer.Typer) -> None:
 
         console = Console()
         cfg = ToolBenchConfig(quick=quick, repeats=repeats, representation=representation, real=real,
-                              out_dir=out_dir)
+                              out_dir=out_dir, tests=tests)
         res = run_tool_bench(cfg, log=lambda s: console.print(f"[dim]{s}[/dim]"))
         body = render_markdown(res)
         console.print(Markdown(body))

@@ -38,14 +38,30 @@ def _bad(message: str) -> None:
     raise typer.Exit(code=2)
 
 
-def robot_json(robot: Any) -> dict[str, Any]:
+def file_defaults(robot_id: str, robot: Any) -> dict[str, Any]:
+    """The fields this sidecar file leaves to their defaults, read from the file itself.
+
+    Two files may describe one robot (one identity), one spelling out what the other leaves to its default.
+    """
+    from service.robots import list_robot_ids, sidecar_of
+    from service.robots.build import load_sidecar
+
+    if robot_id in list_robot_ids() or robot.description.convention != "urdf":
+        return dict(robot.defaults)
+    path = Path(robot_id)
+    sidecar = sidecar_of(path) if path.suffix.lower() == ".urdf" else path
+    return dict(robot.defaults) if sidecar is None else load_sidecar(sidecar).defaults
+
+
+def robot_json(robot: Any, defaults: dict[str, Any] | None = None) -> dict[str, Any]:
     """What `wrench robot show` prints: the summary, identity, limits in force, defaults and warnings."""
+    defaults = dict(robot.defaults) if defaults is None else defaults
     return robot.summary() | {
         "identity": robot.identity,
         "fingerprint": robot.fingerprint(),
         "limits": robot.limits(),
-        "defaulted": sorted(robot.defaults),
-        "defaults": robot.defaults,
+        "defaulted": sorted(defaults),
+        "defaults": defaults,
         "warnings": list(robot.warnings),
     }
 
@@ -57,9 +73,10 @@ def show(robot_id: Annotated[str, typer.Argument(help="robot id or description p
 
     try:
         r = get_robot(robot_id)
+        defaults = file_defaults(robot_id, r)
     except WrenchError as exc:
         _bad(str(exc))
-    typer.echo(json.dumps(robot_json(r), indent=2, ensure_ascii=False))
+    typer.echo(json.dumps(robot_json(r, defaults), indent=2, ensure_ascii=False))
 
 
 def _floats(option: str, text: str | None) -> list[float] | None:
@@ -121,6 +138,7 @@ def init(
         from service.robots import get_robot
 
         robot = get_robot(target)
+        defaults = file_defaults(str(target), robot)
     except WrenchError as exc:
         _bad(str(exc))
     console.print(f"wrote {target} (robot {robot.id!r}, {robot.dof} joints: {', '.join(robot.joint_names)})")
@@ -130,8 +148,8 @@ def init(
         console.print(f"flange_parent: {plan.flange.link} (guessed: the last link of the chain{others}; "
                       "pass --flange LINK to choose)", highlight=False)
     console.print("defaulted fields (add them to the sidecar to change them):")
-    for key in sorted(robot.defaults):
-        value = json.dumps(robot.defaults[key], ensure_ascii=False)
+    for key in sorted(defaults):
+        value = json.dumps(defaults[key], ensure_ascii=False)
         console.print(f"  {key}: {value}", highlight=False, soft_wrap=True)
     for warning in robot.warnings:
         console.print(f"[yellow]warning:[/yellow] {warning}", highlight=False)

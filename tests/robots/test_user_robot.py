@@ -302,3 +302,14 @@ def test_diagnose_a_csv_without_metadata_for_a_urdf_robot(arm, tmp_path, monkeyp
     coulomb = next(p["value"] for e in data["effects"] if e["name"] == "coulomb" for p in e["params"]
                    if p["key"] == "j2")
     assert coulomb == pytest.approx(1.5, rel=0.05)
+
+
+def test_two_sidecars_of_one_robot_each_show_their_own_defaults(arm):
+    explicit = arm.parent / "explicit.yaml"
+    explicit.write_text(MINIMAL + "id: arm3\nreach: {shoulder_joint: 1, wrist_joint: 3}\n")
+    assert get_robot(explicit) is get_robot(arm)  # the same parsed content and URDF bytes: one identity
+    shown = {p.name: json.loads(runner.invoke(app, ["robot", "show", str(p)]).output)
+             for p in (explicit, arm.with_suffix(".yaml"))}
+    assert shown["explicit.yaml"]["identity"] == shown["arm3.yaml"]["identity"]
+    assert "id" in shown["arm3.yaml"]["defaulted"] and "reach" in shown["arm3.yaml"]["defaulted"]
+    assert "id" not in shown["explicit.yaml"]["defaulted"] and "reach" not in shown["explicit.yaml"]["defaulted"]

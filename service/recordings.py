@@ -1094,16 +1094,12 @@ def _suffixed_wrench(where: str, columns: Mapping[str, np.ndarray], meta: _Meta)
 
 def _wrench_to_flange(where: str, robot: RobotLike | None, frame: str, q: np.ndarray, gravity: np.ndarray,
                       wrench: np.ndarray) -> np.ndarray:
-    """The ground-truth wrench [N, 6] (N, N·m) given in `frame`, expressed at the flange origin in flange axes.
+    """The ground-truth wrench [N, 6] (N, N·m) given in `frame`, at the flange origin in flange axes.
 
-    Poses come from forward kinematics of the recording's robot at each row's q (`Physics.frame_pose`, base frame).
-    - `base`, `world`: a wrench at the flange origin (a point force at the contact) in base / world axes; only
-      the rotation R_BF (flange axes in base axes) applies: f_F = R_BF^T f_B, m_F = R_BF^T m_B. `world` axes are
-      the base's: accepted only where gravity points along the base's -z on every row (a level base; the turn
-      about the vertical between base and world is not observable and taken as none).
-    - `tool` or a frame of the robot's model X: a wrench at X's origin in X's axes. With ^F T_X = (R, p) the pose
-      of X in the flange frame, the force rotates and its moment is transported to the flange origin:
-      f_F = R f_X, m_F = R m_X + p x f_F. (X at the flange origin, as a contact link often is: p = 0.)
+    `service.physics.frames.wrench_to_flange` states the equations (a rotation for base and world axes; rotation
+    and moment transport m_F = R m_X + p x f_F for the tool or a named frame). `world` axes are the base's: they
+    are accepted only where gravity points along the base's -z on every row (a level base; the turn about the
+    vertical between base and world is not observable and taken as none).
     """
     if frame == "flange":
         return wrench
@@ -1112,6 +1108,7 @@ def _wrench_to_flange(where: str, robot: RobotLike | None, frame: str, q: np.nda
                    "kinematics; load with validate_robot=True and a robot with a rigid-body description")
         raise RecordingError(where, "f_x", problem)
     from service.physics.core import Physics
+    from service.physics.frames import wrench_to_flange
 
     physics = Physics(robot)  # type: ignore[arg-type]
     if frame not in WRENCH_FRAMES and not physics.model.existFrame(frame):
@@ -1119,25 +1116,12 @@ def _wrench_to_flange(where: str, robot: RobotLike | None, frame: str, q: np.nda
         problem = (f"wrench_frame {frame!r} is neither one of {', '.join(WRENCH_FRAMES)} nor a frame of robot "
                    f"{robot.id!r} (frames: {', '.join(names)})")
         raise RecordingError(where, "f_x", problem)
-    force, moment = wrench[:, :3], wrench[:, 3:]
-    flange_in_base = physics.frame_pose(q, "flange")
-    if frame in ("base", "world"):
-        if frame == "world":
-            g_norm = np.linalg.norm(gravity, axis=1)
-            tilted = (np.linalg.norm(gravity[:, :2], axis=1) > 1e-9 * g_norm) | (gravity[:, 2] >= 0)
-            if tilted.any():
-                row = int(np.argmax(tilted))
-                problem = (f"wrench_frame 'world' needs a level base (gravity along the base's -z), but row {row} "
-                           f"has gravity {gravity[row].tolist()} m/s^2 in the base frame; give the wrench in "
-                           "base axes")
-                raise RecordingError(where, "f_x", problem)
-        rot = flange_in_base[:, :3, :3]  # R_BF: columns are the flange axes in base coordinates
-        return np.concatenate([np.einsum("nji,nj->ni", rot, force), np.einsum("nji,nj->ni", rot, moment)], axis=1)
-    frame_in_base = physics.frame_pose(q, frame)
-    # ^F T_X = (^B T_F)^-1 ^B T_X: R = R_BF^T R_BX, p = R_BF^T (p_BX - p_BF)
-    rot_bf = flange_in_base[:, :3, :3]
-    rot = np.einsum("nji,njk->nik", rot_bf, frame_in_base[:, :3, :3])
-    offset = np.einsum("nji,nj->ni", rot_bf, frame_in_base[:, :3, 3] - flange_in_base[:, :3, 3])
-    force_f = np.einsum("nij,nj->ni", rot, force)
-    moment_f = np.einsum("nij,nj->ni", rot, moment) + np.cross(offset, force_f)
-    return np.concatenate([force_f, moment_f], axis=1)
+    if frame == "world":
+        g_norm = np.linalg.norm(gravity, axis=1)
+        tilted = (np.linalg.norm(gravity[:, :2], axis=1) > 1e-9 * g_norm) | (gravity[:, 2] >= 0)
+        if tilted.any():
+            row = int(np.argmax(tilted))
+            problem = (f"wrench_frame 'world' needs a level base (gravity along the base's -z), but row {row} "
+                       f"has gravity {gravity[row].tolist()} m/s^2 in the base frame; give the wrench in base axes")
+            raise RecordingError(where, "f_x", problem)
+    return wrench_to_flange(physics, "base" if frame == "world" else frame, q, wrench)

@@ -5,8 +5,9 @@
 #
 #   wrench import table docs/examples/hopper/import.yaml --data-dir DIR --robot teststand.urdf --out hop.parquet
 #
-# DIR is the folder holding the .dat files; teststand.urdf needs its sidecar teststand.yaml (made with
-# `wrench robot init`): urdf_joints [HFE, KFE], urdf_lock {joint_z: 0}, flange_parent contact.
+# DIR is the folder holding the .dat files; teststand.urdf (robot_properties_teststand) needs its sidecar
+# teststand.yaml beside it: `wrench robot init teststand.urdf --flange contact --joints HFE,KFE --lock joint_z=0`
+# (urdf_joints [HFE, KFE], urdf_lock {joint_z: 0}, flange_parent contact: the flange is the foot point).
 description: >-
   hopper test stand (machines-in-motion/mim_estimation @ 7f1b68f2, config/demos_and_tests/hopper_data);
   joint torques from the motor drivers, foot force from an ATI sensor under the foot

@@ -494,6 +494,8 @@ def _recording_info(prep: Prepared) -> dict[str, Any]:
             "static": prep.static, "channel": prep.kind, "unit": list(prep.unit), "has_wrench": prep.has_wrench,
             "payload_levels_kg": sorted({float(m) for m in np.unique(prep.load_mass)})[:12],
             "qdd": "derived" if prep.qdd_derived else ("zero (static)" if prep.static else "recorded"),
+            "derived": sorted(c for c in ("qd", "qdd") if c in rec.derived and not (prep.static and c == "qdd")),
+            "derivation": None if rec.derivation is None else dict(rec.derivation),
             "source": rec.source}
 
 

@@ -62,6 +62,12 @@ def diagnose_cmd(
 
 
 def _print_summary(d: dict) -> None:
+    from service.diagnosis.data import derivation_text
+
+    rec = d["recording"]
+    if rec.get("derived") and rec.get("derivation") is not None:
+        console.print(f"derived from the joint positions: {', '.join(rec['derived'])} "
+                      f"({derivation_text(rec['derivation'])})")
     v = d["verdict"]
     console.print(f"[bold]{v['status']}[/bold]: {v['text']}")
     if d["effects"]:

@@ -5,7 +5,8 @@ nothing reads the x_* columns or the effects metadata, so recordings that this p
 are diagnosed the same way.
 
 The nominal prediction is the rigid-body model of the robot description evaluated on what the recording reports:
-the measured joint positions, velocities and accelerations (qdd derived per episode when the recording has none),
+the measured joint positions, velocities and accelerations (qd, qdd derived from q per episode when the recording
+has none: `service.recordings.derive_missing`, a zero-phase low-pass and central differences),
 the gravity vector of the base (level when absent), the declared payload, and the recorded ground-truth contact
 wrench at the flange when the recording has one (none otherwise). It is in the recorded channel's unit: N·m (N)
 for joint-torque robots, A for motor-current robots (tau / (K_T·gear)).
@@ -18,12 +19,14 @@ path- and time-dependent quantities (derivatives, play and hysteresis paths, dri
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from service.errors import WrenchError
-from service.recordings import Recording
+from service.recordings import Recording, derive_missing
 from service.robots.robot import Robot
 from service.sim.engine import rigid_body_torque
 
@@ -158,12 +161,16 @@ def prepare(rec: Recording, robot: Robot, *, sim: Recording | None = None, holdo
     if is_static:
         qd = np.zeros_like(q)
         qdd = np.zeros_like(q)
-    elif rec.qdd is not None:
-        qdd = np.asarray(rec.qdd, float)
     else:
-        qdd = time_derivative(qd, np.asarray(rec.t, float), ep_rows)
-        qdd_derived = True
-        notes.append("the recording has no qdd: joint accelerations were differentiated from qd per episode")
+        if rec.qdd is None:
+            rec = derive_missing(rec, ("qdd",))
+        qd = np.asarray(rec.qd, float)
+        qdd = np.asarray(rec.qdd, float)
+        qdd_derived = "qdd" in rec.derived
+    derived = sorted(c for c in ("qd", "qdd") if c in rec.derived and not (is_static and c == "qdd"))
+    if derived and rec.derivation is not None:
+        notes.append(f"the recording has no {', '.join(derived)}: derived from the joint positions "
+                     f"({derivation_text(rec.derivation)})")
     gravity = np.asarray(rec.gravity, float)
     load_mass = np.zeros(N) if rec.load_mass is None else np.asarray(rec.load_mass, float)
     load_com = np.zeros((N, 3)) if rec.load_com is None else np.asarray(rec.load_com, float)
@@ -209,6 +216,18 @@ def prepare(rec: Recording, robot: Robot, *, sim: Recording | None = None, holdo
         holdout=hold, fold=fold, rows=rows, noise=noise, noise_method=method, n_blocks=int(block.max()) + 1,
         folds=folds, seed=seed, notes=notes,
     )
+
+
+def derivation_text(derivation: Any) -> str:
+    """One line saying how a recording's qd/qdd were derived (its `derivation` record)."""
+    from service.physics.derivatives import DerivationInfo
+
+    parts = derivation.get("parts") if isinstance(derivation, Mapping) else None
+    records = parts if isinstance(parts, list) else [derivation]
+    try:
+        return "; ".join("recorded" if r is None else DerivationInfo.from_dict(r).describe() for r in records)
+    except (WrenchError, TypeError, AttributeError):
+        return f"derivation record {derivation!r}"
 
 
 def _episode_rows(episode: np.ndarray) -> list[np.ndarray]:

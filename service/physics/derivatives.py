@@ -205,7 +205,10 @@ def _episode_blocks(episode: np.ndarray) -> list[tuple[int, int]]:
 
 
 def sample_rate_hz(t: np.ndarray, episode: np.ndarray | None = None) -> float:
-    """1 / median time step within episodes (Hz); raises DerivativeError if no episode has two samples."""
+    """1 / median time step within episodes, Hz, rounded to 9 significant digits.
+
+    (Time stamps k / 200 give 200, not 200.00000000000426.) Raises DerivativeError if no episode has two samples.
+    """
     t = np.asarray(t, dtype=float)
     ep = np.zeros(t.shape[0], dtype=np.int64) if episode is None else np.asarray(episode)
     steps = [np.diff(t[a:b]) for a, b in _episode_blocks(ep) if b - a >= 2]
@@ -214,7 +217,7 @@ def sample_rate_hz(t: np.ndarray, episode: np.ndarray | None = None) -> float:
     step = float(np.median(np.concatenate(steps)))
     if not step > 0:
         raise DerivativeError("t", "time stamps do not increase within an episode")
-    return 1.0 / step
+    return float(f"{1.0 / step:.9g}")
 
 
 def _check_cutoff(rate_hz: float, cutoff_hz: float | None) -> float:
@@ -224,7 +227,7 @@ def _check_cutoff(rate_hz: float, cutoff_hz: float | None) -> float:
         return default_cutoff_hz(rate_hz)
     cutoff = float(cutoff_hz)
     if not (cutoff > 0 and cutoff <= MAX_CUTOFF_FRACTION * rate_hz):
-        raise DerivativeError("q", f"cut-off {cutoff_hz!r} Hz: must lie in (0, {MAX_CUTOFF_FRACTION * rate_hz:.6g}] "
+        raise DerivativeError("q", f"cut-off {cutoff_hz:.6g} Hz: must lie in (0, {MAX_CUTOFF_FRACTION * rate_hz:.6g}] "
                                    f"Hz ({MAX_CUTOFF_FRACTION:g} × the {rate_hz:.6g} Hz sample rate)")
     return cutoff
 
@@ -358,14 +361,15 @@ def _causal_design(rate_hz: float, cutoff_hz: float | None) -> tuple[np.ndarray,
 class CausalDifferentiator:
     """Streaming qd (rad/s) and qdd (rad/s²) of `dof` joint positions at `rate_hz`, lagging by `info.delay_s`.
 
-    y = H(q) (second-order Butterworth at cutoff_hz, direct form II transposed), qd = (y_k - y_{k-2}) / 2h,
-    qdd = (y_k - 2 y_{k-1} + y_{k-2}) / h². The first sample after construction or `reset()` sets the filter to
-    rest at that position (qd = qdd = 0 there), as `derive_causal` does for a whole array. A step that differs from
-    1 / rate_hz by more than MAX_STREAM_JITTER is refused (DerivativeError): reset after a gap.
+    y = H(q) (second-order Butterworth at cutoff_hz, direct form II transposed: y = b0 x + z1,
+    z1' = b1 x - a1 y + z2, z2' = b2 x - a2 y), qd = (y_k - y_{k-2}) / 2h, qdd = (y_k - 2 y_{k-1} + y_{k-2}) / h².
+    One step is one 6x5 matrix product on the stacked [x, z1, z2, y_{k-1}, y_{k-2}] (a few µs at 7 joints). The
+    first sample after construction or `reset()` sets the filter to rest at that position (qd = qdd = 0 there), as
+    `derive_causal` does for a whole array; the two agree to rounding. A step that differs from 1 / rate_hz by more
+    than MAX_STREAM_JITTER is refused (DerivativeError): reset after a gap.
     """
 
-    __slots__ = ("dof", "info", "_b0", "_b1", "_b2", "_a1", "_a2", "_h", "_inv2h", "_invh2", "_zi", "_z1", "_z2",
-                 "_y1", "_y2", "_t", "_hmin", "_hmax")
+    __slots__ = ("dof", "info", "_M", "_zi", "_v", "_t", "_h", "_hmin", "_hmax")
 
     def __init__(self, dof: int, rate_hz: float, cutoff_hz: float | None = None):
         if int(dof) < 1:
@@ -374,33 +378,39 @@ class CausalDifferentiator:
         self.dof = int(dof)
         self.info = info
         b0, b1, b2, _, a1, a2 = (float(v) for v in sos[0])
-        self._b0, self._b1, self._b2, self._a1, self._a2 = b0, b1, b2, a1, a2
+        h = 1.0 / float(rate_hz)
+        i2h, ih2 = 0.5 / h, 1.0 / (h * h)
+        # Rows: qd, qdd, then the next state z1', z2', y_k, y_{k-1}; columns: x, z1, z2, y_{k-1}, y_{k-2}.
+        self._M = np.array([
+            [b0 * i2h, i2h, 0.0, 0.0, -i2h],
+            [b0 * ih2, ih2, 0.0, -2.0 * ih2, ih2],
+            [b1 - a1 * b0, -a1, 1.0, 0.0, 0.0],
+            [b2 - a2 * b0, -a2, 0.0, 0.0, 0.0],
+            [b0, 1.0, 0.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0, 0.0],
+        ])
         self._zi = signal.sosfilt_zi(sos)[0]  # filter state at rest for a unit input
-        self._h = 1.0 / float(rate_hz)
-        self._inv2h = 0.5 / self._h
-        self._invh2 = 1.0 / (self._h * self._h)
-        self._hmin = (1.0 - MAX_STREAM_JITTER) * self._h
-        self._hmax = (1.0 + MAX_STREAM_JITTER) * self._h
-        self.reset()
+        self._v = np.zeros((5, self.dof))
+        self._h = h
+        self._hmin = (1.0 - MAX_STREAM_JITTER) * h
+        self._hmax = (1.0 + MAX_STREAM_JITTER) * h
+        self._t: float | None = None
 
     def reset(self) -> None:
         """Forget the past: the next sample starts the filter again at rest."""
-        self._t: float | None = None
-        self._z1 = np.zeros(self.dof)
-        self._z2 = np.zeros(self.dof)
-        self._y1 = np.zeros(self.dof)
-        self._y2 = np.zeros(self.dof)
+        self._t = None
 
     def step(self, q_row: Any, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(qd [dof] rad/s, qdd [dof] rad/s²) after the position sample q_row [dof] (rad) at time t (s)."""
         x = np.asarray(q_row, dtype=float)
         if x.shape != (self.dof,):
             raise DerivativeError("q", f"sample of shape {x.shape}, expected ({self.dof},)")
+        v = self._v
         if self._t is None:
-            self._z1 = self._zi[0] * x
-            self._z2 = self._zi[1] * x
-            self._y1 = x.copy()
-            self._y2 = x.copy()
+            v[1] = self._zi[0] * x
+            v[2] = self._zi[1] * x
+            v[3] = x
+            v[4] = x
         else:
             dt = t - self._t
             if not self._hmin <= dt <= self._hmax:
@@ -408,14 +418,10 @@ class CausalDifferentiator:
                                            f"{self.info.rate_hz:.6g} Hz ({self._h:.6g} s per sample): call reset() "
                                            "after a gap, or build it for the stream's rate")
         self._t = t
-        y = self._b0 * x + self._z1
-        self._z1 = self._b1 * x - self._a1 * y + self._z2
-        self._z2 = self._b2 * x - self._a2 * y
-        y1, y2 = self._y1, self._y2
-        qd = (y - y2) * self._inv2h
-        qdd = (y - 2.0 * y1 + y2) * self._invh2
-        self._y2, self._y1 = y1, y
-        return qd, qdd
+        v[0] = x
+        out = self._M @ v
+        v[1:] = out[2:]
+        return out[0], out[1]
 
 
 def derive_causal(t: Any, q: Any, *, rate_hz: float | None = None, cutoff_hz: float | None = None,

@@ -240,7 +240,11 @@ def test_hand_written_csv_without_any_metadata(iiwa7, tmp_path):
         res = runner.invoke(app, ["diagnose", "--robot", "iiwa7", "--real", str(path), "--out", str(out)])
         assert res.exit_code == 0, res.output
         data = json.loads((out / "report.json").read_text())
-        assert data["recording"]["qdd"] == "derived"
+        assert data["recording"]["qdd"] == "derived" and data["recording"]["derived"] == ["qd", "qdd"]
+        # the default cut-off: a tenth of the file's sample rate, 50 Hz at most
+        assert data["recording"]["derivation"]["cutoff_hz"] == pytest.approx(0.1 * data["recording"]["rate_hz"])
+        assert "derived from the joint positions: qd, qdd (qd, qdd from q: Butterworth order 4 zero-phase" in \
+            " ".join(res.output.split())
         names = sorted(e["name"] for e in data["effects"])
         if wrench:
             assert names == ["coulomb", "sensor_gain"]

@@ -406,7 +406,7 @@ def episode_arrays(episode: TableEpisode, table_map: TableMap, *, joint_types: t
         ref = spec if isinstance(spec, str) else spec.from_
         extra = "" if isinstance(spec, str) else "".join(
             ([f" x {spec.scale:g}"] if spec.scale != 1.0 else []) + ([f" + {spec.offset:g}"] if spec.offset else [])
-            + ([f" ({spec.unit} -> format unit)"] if spec.unit and declared is None else []))
+            + ([f" ({spec.unit} -> {UNIT_CONVERSIONS[spec.unit][0]})"] if spec.unit and declared is None else []))
         mapped.append(f"{name} <- {ref}{extra}")
     notes.append("columns: " + ", ".join(mapped))
     wrench = table_map.wrench

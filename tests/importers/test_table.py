@@ -176,6 +176,7 @@ def test_scale_offset_and_named_units(tmp_path):
     np.testing.assert_allclose(rec.tau[:, 2], tau_raw * 3 * 1e-3, rtol=1e-15)
     np.testing.assert_array_equal(rec.tau[:, 3], tau_raw * 4)
     assert rec.units["x_temp"] == "degC" and rec.units["q_1"] == "rad"
+    assert "q_2 <- a2 x -1 + 10 (deg -> rad)" in rec.source and "tau_3 <- e3 (N·mm -> N·m)" in rec.source
     back = load_recording(out)
     np.testing.assert_array_equal(back.q, rec.q)
     assert back.robot == "iiwa7" and "table map" in back.source and back.units["x_temp"] == "degC"

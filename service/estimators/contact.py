@@ -33,6 +33,7 @@ The noise gain of component a is |row a of the solve operator| (N per N·m; N·m
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -42,6 +43,7 @@ import numpy as np
 import pinocchio as pin
 
 from service.errors import WrenchError
+from service.estimators.linalg import svd_full
 
 CONTACT_MODELS = ("wrench", "force", "force_on_link", "joint_torque")
 CONTACT_AXES = ("flange", "tool", "base", "world")
@@ -194,17 +196,17 @@ class ContactAnswer:
 
     def observability(self, i: int) -> dict[str, Any]:
         """The wire form of sample i's observability report."""
-        gains = self.noise_gain[i]
+        weakest_gain = float(self.weakest_gain[i])
         return {
             "rank": int(self.rank[i]), "unknowns": len(self.components),
-            "noise_gain": [None if not np.isfinite(v) else float(v) for v in gains],
+            "noise_gain": [v if v == v else None for v in self.noise_gain[i].tolist()],  # NaN -> null
             "weakest_direction": self.weakest[i].tolist(),
-            "weakest_noise_gain": None if not np.isfinite(self.weakest_gain[i]) else float(self.weakest_gain[i]),
-            "unobservable": self.unobservable_reasons(i),
+            "weakest_noise_gain": weakest_gain if math.isfinite(weakest_gain) else None,
+            "unobservable": self.unobservable_reasons(i) if not self.observable[i].all() else {},
         }
 
     def row_values(self, i: int) -> list[float | None]:
-        return [float(v) if ok else None for v, ok in zip(self.values[i], self.observable[i], strict=True)]
+        return [v if v == v else None for v in self.values[i].tolist()]  # NaN (unobservable) -> null
 
 
 class ContactSolver:
@@ -297,6 +299,8 @@ class ContactSolver:
             return ContactAnswer(self.spec, self.components, tau_ext.copy(), ones, np.full(N, self.dof),
                                  np.ones((N, self.dof)), np.zeros((N, self.dof)), np.ones(N),
                                  np.zeros(N, dtype=bool), 1.0)
+        if N == 1:
+            return self._solve_one(np.asarray(q, dtype=float).reshape(-1), tau_ext[0])
         Jc = self.jacobian(q)
         m = Jc.shape[1]
         A = np.swapaxes(Jc, 1, 2).copy()  # [N, n, m] = J_c^T
@@ -330,6 +334,44 @@ class ContactSolver:
         singular = weak.any(axis=1) | (rank < self.generic_rank)
         return ContactAnswer(self.spec, self.components, values, observable, rank, noise, weakest, weakest_gain,
                              singular, self.length_m)
+
+    def _solve_one(self, q: np.ndarray, tau_ext: np.ndarray) -> ContactAnswer:
+        """`solve` for one sample: the same formula on 2-D arrays (no batched einsum), the streaming hot path."""
+        model, data = self.model, self.data
+        J = pin.computeFrameJacobian(model, data, q, self.point_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        if self.axes_id is not None:
+            Rt = pin.updateFramePlacement(model, data, self.axes_id).rotation.T
+        else:
+            Rt = self.R_world_base.T
+        m = len(self.components)
+        Jc = np.empty((m, self.dof))
+        Jc[:3] = Rt @ J[:3]
+        if m == 6:
+            Jc[3:] = (Rt @ J[3:]) * self.length_m
+        P, s, Qt = svd_full(Jc.T[None].copy())  # A = J_c^T = P diag(s) Q^T
+        P, s, Q = P[0], s[0], Qt[0].T
+        k = s.shape[0]
+        seen = s > max(RANK_TOLERANCE * float(s[0]), 1e-12)
+        rank = int(seen.sum())
+        gain = np.zeros(k)
+        gain[:rank] = 1.0 / s[:rank]
+        weak = seen & (s < self.weak_m)
+        if self.damping2 > 0 and weak.any():
+            gain[weak] = s[weak] / (s[weak] ** 2 + self.damping2)
+        x = Q[:, :k] @ (gain * (P[:, :k].T @ tau_ext))
+        noise = np.sqrt((Q[:, :k] ** 2) @ gain**2)
+        if m == 6:
+            x[3:] *= self.length_m
+            noise[3:] *= self.length_m
+        observable = (Q[:, rank:] ** 2).sum(axis=1) < _OBSERVABLE_TOLERANCE
+        if not observable.all():
+            x[~observable] = np.nan
+            noise[~observable] = np.nan
+        last = max(rank - 1, 0)
+        weakest_gain = 1.0 / float(s[last]) if rank > 0 else math.inf
+        singular = bool(weak.any()) or rank < self.generic_rank
+        return ContactAnswer(self.spec, self.components, x[None], observable[None], np.array([rank]), noise[None],
+                             Q[:, last][None], np.array([weakest_gain]), np.array([singular]), self.length_m)
 
     def answer(self, est: Any, q: np.ndarray) -> ContactAnswer:
         """The contact answer of an estimate: from its tau_ext, or from its wrench through its own frame's J^T.

@@ -17,6 +17,7 @@ import numpy as np
 from service.estimators.base import FLAG_NEAR_SINGULAR, Estimator, JointInputs, WrenchEstimate
 from service.estimators.contact import DEFAULT_MAX_NOISE_GAIN, RANK_TOLERANCE, characteristic_length, flange_rank
 from service.estimators.gravity import GravityModel, NominalGravity, payload_wrench
+from service.estimators.linalg import svd_full
 from service.estimators.uncertainty import ConformalIntervals
 from service.physics.core import STANDARD_GRAVITY, Physics, as_joint_batch, as_vector_batch
 from service.robots.robot import Robot
@@ -24,29 +25,6 @@ from service.robots.robot import Robot
 #: Relative singular value of J (sigma_i / sigma_max) below which the answers' `weak_directions` list a direction
 #: (a display threshold; near_singular is decided by the noise gain, see `near_singular`).
 WEAK_DIRECTION_RATIO = 0.05
-
-try:  # the gufunc np.linalg.svd(full_matrices=True) runs, without its ~5 µs of Python checks per call
-    from numpy.linalg import _umath_linalg as _umath_linalg
-
-    _SVD_FULL: Any = _umath_linalg.svd_f
-except (ImportError, AttributeError):  # pragma: no cover - another numpy layout: the public function
-    _SVD_FULL = None
-
-
-def _svd_nonconvergence(err: Any, flag: Any) -> None:
-    raise np.linalg.LinAlgError("SVD did not converge")
-
-
-def svd_full(J: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """np.linalg.svd(J, full_matrices=True) for a float64 stack J [N, m, n]: the same LAPACK gufunc, same numbers.
-
-    Raises numpy's LinAlgError when LAPACK does not converge (a non-finite J), as np.linalg.svd does.
-    """
-    if _SVD_FULL is None or J.dtype != np.float64 or J.ndim < 2:  # pragma: no cover - fallback
-        return np.linalg.svd(J, full_matrices=True)
-    with np.errstate(call=_svd_nonconvergence, invalid="call", over="ignore", divide="ignore", under="ignore"):
-        return _SVD_FULL(J, signature="d->ddd")
-
 
 def observability(J: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """SVD of the flange Jacobian J [N, 6, n] = U S V^T: (U [N, 6, 6], s [N, 6], V^T [N, n, n]).

@@ -155,7 +155,7 @@ def test_derived_qd_matches_the_analytic_derivative(uniform: bool) -> None:
     err = np.abs(rec.qd - qd_true)
     # The 50 Hz zero-phase low-pass passes these <= 1 Hz sines unchanged; the central differences err by
     # (w h)²/6 |qd| <= 3.6e-5 rad/s; the fitted end padding keeps the ends as close (measured 2.6e-5 rad/s).
-    # (First-order ends would give h/2 |q''| ≈ 2e-2 rad/s, a plain odd reflection ~0.1 rad/s: both fail.)
+    # (First-order ends would give h/2 |q''| ≈ 2e-2 rad/s, scipy's plain odd padding 0.05-0.4 rad/s: both fail.)
     assert err.max() < 5e-4, err.max()
     assert np.abs(qd_true).max() > 1.0  # the test is not trivially passed by small velocities
 

@@ -1077,8 +1077,8 @@ def _suffixed_wrench(where: str, columns: Mapping[str, np.ndarray], meta: _Meta)
                                               "once, in one frame")
     missing = [f"{c}_{frame}" for c in _FIXED_GROUPS["wrench"] if f"{c}_{frame}" not in columns]
     if missing:
-        names = ", ".join(f"{c}_{frame}" for c in _FIXED_GROUPS["wrench"])
-        raise RecordingError(where, missing[0], f"missing: {names} must all be present or all absent")
+        expected = ", ".join(f"{c}_{frame}" for c in _FIXED_GROUPS["wrench"])
+        raise RecordingError(where, missing[0], f"missing: {expected} must all be present or all absent")
     if meta.wrench_frame not in (None, frame):
         raise RecordingError(where, present[0], f"the column names say frame {frame!r} but the metadata "
                                                 f"wrench_frame says {meta.wrench_frame!r}")

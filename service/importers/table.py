@@ -287,8 +287,7 @@ def _join(where: str, tables: dict[str, dict[str, np.ndarray]], join: JoinSpec |
         losses = tuple(SourceLoss(name, lengths[name], lengths[name] - n,
                                   float(n) if lengths[name] > n else None,
                                   float(lengths[name] - 1) if lengths[name] > n else None) for name in tables)
-        joined = {(name, c): v[:n] for name, cols in tables.items() for c, v in cols.items()}
-        return joined, n, losses
+        return {(name, c): v[:n] for name, cols in tables.items() for c, v in cols.items()}, n, losses
     keys = {}
     for name, cols in tables.items():
         key = cols[join.key]
@@ -310,18 +309,18 @@ def _join(where: str, tables: dict[str, dict[str, np.ndarray]], join: JoinSpec |
     first = keys[next(iter(keys))]
     common_in_order = first[np.isin(first, common)]
     joined: dict[tuple[str, str], np.ndarray] = {}
-    losses = []
+    lost_rows: list[SourceLoss] = []
     for name, cols in tables.items():
         key = keys[name]
         sorter = np.argsort(key, kind="stable")
         rows = sorter[np.searchsorted(key, common_in_order, sorter=sorter)]
         lost_keys = key[~np.isin(key, common)]
-        losses.append(SourceLoss(name, len(key), int(lost_keys.size),
-                                 float(lost_keys.min()) if lost_keys.size else None,
-                                 float(lost_keys.max()) if lost_keys.size else None))
+        lost_rows.append(SourceLoss(name, len(key), int(lost_keys.size),
+                                    float(lost_keys.min()) if lost_keys.size else None,
+                                    float(lost_keys.max()) if lost_keys.size else None))
         for c, v in cols.items():
             joined[(name, c)] = v[rows]
-    return joined, int(common_in_order.size), tuple(losses)
+    return joined, int(common_in_order.size), tuple(lost_rows)
 
 
 # -----------------------------------------------------------------------------------------------------------
@@ -496,16 +495,16 @@ def table_recording(table_map: TableMap, map_path: Path, robot: str, out: str | 
                 raise ImportError_(where, f"columns.{group}_{missing[0]}: missing; {group}_ columns must be "
                                           f"{group}_1..{group}_{top}")
             arrays[group] = np.column_stack([by_index[i] for i in range(1, top + 1)])
-        for group, names in (("gravity", ("g_x", "g_y", "g_z")), ("load_com", ("load_com_x", "load_com_y",
-                                                                              "load_com_z")),
-                             ("ft", ("ft_fx", "ft_fy", "ft_fz", "ft_mx", "ft_my", "ft_mz")),
-                             ("wrench", WRENCH_NAMES)):
-            present = [n for n in names if n in cols]
-            if present and len(present) != len(names):
-                missing_name = next(n for n in names if n not in cols)
-                raise ImportError_(where, f"columns.{missing_name}: missing; {', '.join(names)} go together")
+        fixed_groups: tuple[tuple[str, tuple[str, ...]], ...] = (
+            ("gravity", ("g_x", "g_y", "g_z")), ("load_com", ("load_com_x", "load_com_y", "load_com_z")),
+            ("ft", ("ft_fx", "ft_fy", "ft_fz", "ft_mx", "ft_my", "ft_mz")), ("wrench", WRENCH_NAMES))
+        for group, members in fixed_groups:
+            present = [n for n in members if n in cols]
+            if present and len(present) != len(members):
+                missing_name = next(n for n in members if n not in cols)
+                raise ImportError_(where, f"columns.{missing_name}: missing; {', '.join(members)} go together")
             if present:
-                arrays[group] = np.column_stack([cols[n] for n in names])
+                arrays[group] = np.column_stack([cols[n] for n in members])
         if "load_mass" in cols:
             arrays["load_mass"] = cols["load_mass"]
         recordings.append(Recording.from_arrays(robot=robot, t=cols["t"], source=source, units=units, path=where,

@@ -6,7 +6,10 @@
 # registry volume over /models (read-only) to serve others. Without a registry to pull from, pass a local base:
 #   --build-arg BASE_IMAGE=localhost/debian-base:bookworm (see scripts/container_smoke.sh).
 # An optional build secret `ca` (a CA bundle) is used by pip when present and never stored in the image.
-ARG BASE_IMAGE=python:3.11-slim
+# The base pinned by digest (the multi-platform index of python:3.11.17-slim-bookworm, as recorded by the official
+# images' docker-library/repo-info; deploy/README.md says how to check it and how to move to a newer one): the
+# same bytes on every build, whatever the tag points to later.
+ARG BASE_IMAGE=python:3.11.17-slim-bookworm@sha256:0a310eeecf4e1f5a0743f9a6520c90c88d089c903ca5fd283f501e3a805f5f89
 
 FROM ${BASE_IMAGE} AS build
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 DEBIAN_FRONTEND=noninteractive

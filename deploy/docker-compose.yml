@@ -1,12 +1,14 @@
 # The service with Prometheus and Grafana on this machine: `docker compose -f deploy/docker-compose.yml up`
-# (or podman-compose). Ports bind to loopback only. Grafana: http://127.0.0.1:3000 (dashboard "wrench").
+# (or podman-compose). Ports bind to loopback only. Grafana: http://127.0.0.1:3000 (dashboard "wrench"), user
+# admin, no anonymous access; its password is the secret file grafana/admin_password (not in git: create it
+# first, see deploy/README.md).
 name: wrench
 services:
   wrench:
     build:
       context: ..
       dockerfile: Dockerfile
-    image: wrench:latest
+    image: wrench:0.1.0
     environment:
       WRENCH_REGISTRY: /models
       WRENCH_JOINT_LIMIT_POLICY: flag
@@ -34,8 +36,12 @@ services:
   grafana:
     image: grafana/grafana:11.1.0
     environment:
-      GF_AUTH_ANONYMOUS_ENABLED: "true"
-      GF_AUTH_ANONYMOUS_ORG_ROLE: Viewer
+      GF_AUTH_ANONYMOUS_ENABLED: "false"
+      GF_USERS_ALLOW_SIGN_UP: "false"
+      GF_SECURITY_ADMIN_USER: admin
+      GF_SECURITY_ADMIN_PASSWORD__FILE: /run/secrets/grafana_admin_password
+    secrets:
+      - grafana_admin_password
     volumes:
       - ./grafana/provisioning:/etc/grafana/provisioning:ro
       - ./grafana/dashboard.json:/var/lib/grafana/dashboards/wrench.json:ro
@@ -44,3 +50,6 @@ services:
     depends_on:
       - prometheus
     restart: unless-stopped
+secrets:
+  grafana_admin_password:
+    file: ./grafana/admin_password

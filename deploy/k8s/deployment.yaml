@@ -25,6 +25,9 @@ spec:
         prometheus.io/port: "8000"
         prometheus.io/path: /metrics
     spec:
+      # The service never talks to the Kubernetes API: no service-account token in the pod.
+      serviceAccountName: wrench
+      automountServiceAccountToken: false
       terminationGracePeriodSeconds: 15
       securityContext:
         runAsNonRoot: true
@@ -35,7 +38,8 @@ spec:
           type: RuntimeDefault
       containers:
         - name: wrench
-          image: wrench:latest
+          # A versioned tag (the project version); pin the pushed image by digest, see deploy/README.md.
+          image: wrench:0.1.0
           imagePullPolicy: IfNotPresent
           ports:
             - name: http

@@ -105,7 +105,7 @@ def eval_(
     """Score a model against a recording's ground-truth wrench: RMSE, bias, correlation, slope per component."""
     from service.errors import WrenchError
     from service.offline.run import run_offline
-    from service.offline.score import plot_scores, score, score_table, truth_in_answer_terms
+    from service.offline.score import flag_counts, plot_scores, score, score_table, truth_in_answer_terms
 
     if not data.is_file():
         _bad(f"--data {data}: no such file")
@@ -130,9 +130,17 @@ def eval_(
     if as_json:
         typer.echo(json.dumps({"model": f"{bundle.robot_id}/{bundle.version}", "data": str(data),
                                "contact": result.meta.get("contact"), "frame": result.meta["frame"],
-                               "scores": [s.to_dict() for s in scores],
+                               "scores": [s.to_dict() for s in scores], "flags": flag_counts(result),
+                               "derived": result.meta.get("derived", []),
                                "plot": None if plot is None else str(plot)}, indent=2))
         return
     typer.echo(score_table(scores, title))
+    flags = flag_counts(result)
+    n = result.values.shape[0]
+    typer.echo("flagged: " + (", ".join(f"{k} {v} of {n}" for k, v in flags.items()) if flags else "none"))
+    derivation = result.meta.get("derivation")
+    if derivation:
+        typer.echo(f"derived from q: {', '.join(derivation.get('channels', []))} ({derivation.get('method')}, "
+                   f"cut-off {derivation.get('cutoff_hz')} Hz)")
     if plot is not None:
         typer.echo(f"plot: {plot}")

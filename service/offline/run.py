@@ -58,14 +58,17 @@ def load_model(model: str, registry: str | Path | None = None) -> LoadedBundle:
 
 
 def _derive_missing(rec: Recording) -> Recording:
-    """The recording with qd/qdd derived where absent (service.physics.derivatives, when installed)."""
+    """The recording with qd/qdd derived from q where it has no column for them (`recordings.derive_missing`).
+
+    The loader's own qd (a plain gradient) is derived again the same way, so one derivation describes both.
+    """
     if rec.qdd is not None and "qd" not in rec.derived:
         return rec
     try:
-        from service.physics.derivatives import derive_missing  # type: ignore[attr-defined]
-    except ImportError:
+        from service.recordings import derive_missing
+    except ImportError:  # an installation without the derivation: estimators see what was recorded
         return rec
-    return derive_missing(rec)  # type: ignore[no-any-return]
+    return derive_missing(rec)
 
 
 def recording_for(bundle: LoadedBundle, path: str | Path) -> Recording:
@@ -186,7 +189,11 @@ def run_offline(bundle: LoadedBundle, rec: Recording, contact: ContactSpec | Non
     est = estimate_recording(bundle, inputs, np.asarray(rec.episode))
     stage = bundle.contact
     meta: dict[str, Any] = {"robot": bundle.robot_id, "version": bundle.version, "kind": bundle.kind,
-                            "manifest_sha256": bundle.sha256, "recording": source, "n_samples": est.n_samples}
+                            "manifest_sha256": bundle.sha256, "recording": source, "n_samples": est.n_samples,
+                            "derived": sorted(rec.derived)}
+    derivation = getattr(rec, "derivation", None)
+    if derivation:
+        meta["derivation"] = dict(derivation)
     if stage is not None:
         spec = contact or stage.default
         answer = stage.answer(est, inputs.q, spec)

@@ -152,6 +152,14 @@ def score_table(scores: list[ComponentScore], title: str = "") -> str:
     return "\n".join(lines)
 
 
+def flag_counts(out: OfflineEstimate) -> dict[str, int]:
+    """How many samples carry each flag (flags no sample carries are left out)."""
+    from service.estimators.base import FLAG_NAMES
+
+    counts = {name: int(np.count_nonzero(out.flags & bit)) for bit, name in FLAG_NAMES.items()}
+    return {k: v for k, v in counts.items() if v}
+
+
 def plot_scores(out: OfflineEstimate, truth: np.ndarray, scores: list[ComponentScore], path: str | Path,
                 title: str = "") -> Path:
     """Estimate vs truth over time for each observable component, one panel each (PNG)."""

@@ -42,7 +42,9 @@ def point_force_recording(arm3, tmp_path_factory) -> Path:
     wrench = np.concatenate([f_flange, np.cross(np.asarray(FORCE_POINT_M), f_flange)], axis=1)
     g = np.tile([0.0, 0.0, -9.80665], (n, 1))
     tau = phys.gravity_torque(q, g) - phys.external_torque(q, wrench, "flange")
-    rec = Recording.from_arrays(robot=str(URDF), t=np.arange(n) * 0.01, q=q, qd=np.zeros_like(q), tau=tau,
+    # static poses: qd = qdd = 0 recorded (nothing to derive from unrelated poses)
+    rec = Recording.from_arrays(robot=str(URDF), t=np.arange(n) * 0.01, q=q, qd=np.zeros_like(q),
+                                qdd=np.zeros_like(q), tau=tau,
                                 gravity=g, wrench=wrench, source="test: pure point force, static poses")
     path = tmp_path_factory.mktemp("rec") / "point_force.parquet"
     save_recording(rec, path)

@@ -136,3 +136,30 @@ def test_bad_arguments_exit_2_with_the_fix(registry, point_force_recording, args
     r = runner.invoke(app, args)
     assert r.exit_code == 2
     assert message in r.output
+
+
+def test_a_recording_without_accelerations_gets_them_derived(registry, excitation_recording, arm3, tmp_path):
+    """qdd is derived from q (recordings.derive_missing) before estimating, and the estimate says so."""
+    import dataclasses
+
+    from service.recordings import derive_missing, save_recording
+
+    rec = load_recording(excitation_recording, validate_robot=False)
+    assert rec.qdd is not None
+    bare = tmp_path / "no_qdd.parquet"
+    save_recording(dataclasses.replace(rec, qdd=None), bare)
+    out = tmp_path / "est.parquet"
+    r = invoke("estimate", "--model", f"{ROBOT}/pfem-1", "--registry", str(registry), "--in", str(bare),
+               "--out", str(out), "--contact", "joint_torque")
+    assert r.exit_code == 0, r.output
+    table = pq.read_table(out)
+    meta = json.loads(table.schema.metadata[METADATA_KEY])
+    assert "qdd" in meta["derived"] and meta["derivation"]["channels"] == ["qdd"]
+    derived = derive_missing(load_recording(bare, validate_robot=False))
+    bundle = load_model(f"{ROBOT}/pfem-1", registry)
+    est = bundle.estimator.estimate(JointInputs.from_recording(derived, arm3))
+    assert np.array_equal(table.column("dynamics_ignored").to_numpy(zero_copy_only=False),
+                          (est.flags & 8) != 0)
+    assert np.any((est.flags & 8) != 0)  # the excitation moves: the static model's flag is raised somewhere
+    ev = invoke("eval", "--model", f"{ROBOT}/pfem-1", "--registry", str(registry), "--data", str(bare))
+    assert "derived from q: qdd" in ev.output and "flagged: " in ev.output

@@ -348,3 +348,19 @@ def test_bad_cells_name_the_source_column_and_row(tmp_path):
     (tmp_path / "eff.dat").write_text("\n".join(lines[:5] + ["\t".join(fields[:-1])] + lines[6:]) + "\n")
     with pytest.raises(ImportError_, match=r"source eff .*data row 5 has 7 fields, expected 8"):
         import_table(write_map(tmp_path, spec), "iiwa7")
+
+
+def test_wrench_in_a_named_link_frame_is_the_same_wrench_at_the_flange(tmp_path):
+    """A wrench given at link_7's origin in its axes: the flange equivalent causes the same joint torques."""
+    rng = np.random.default_rng(5)
+    q = get_robot("iiwa7").random_configurations(8, rng)
+    w_link = rng.normal(size=(8, 6))
+    spec = yaml.safe_load(_wrench_log(tmp_path, "flange", "on_robot", w_link, q).read_text())
+    spec["wrench"]["frame"] = "link_7"
+    rec = import_table(write_map(tmp_path, spec), "iiwa7")
+    physics = Physics(get_robot("iiwa7"))
+    tau_link = np.einsum("nji,nj->ni", physics.jacobian(q, "link_7", "local"), w_link)
+    tau_flange = np.einsum("nji,nj->ni", physics.jacobian(q, "flange", "local"), rec.wrench)
+    np.testing.assert_allclose(tau_flange, tau_link, rtol=0, atol=1e-10)
+    assert rec.wrench_source_frame == "link_7"
+    assert not np.allclose(rec.wrench[:, 3:], w_link[:, 3:])  # the moment was carried to the flange origin

@@ -376,8 +376,7 @@ def psm_test_sets(robot: Robot, ests: dict[str, Any], table1: dict[str, Any], ta
     base-axes force NRMSE over every row where the true wrench is recorded (Table II scores its contact episodes
     with their free gaps the same way).
     """
-    from service.bench.user_tests import out_of_range_channels
-    from service.estimators.base import FLAG_OUT_OF_RANGE
+    from service.bench.user_tests import out_of_range_channels, out_of_range_share
     from service.learning.train_residual import measured, run_by_episode
 
     sets: dict[str, dict[str, dict[str, Any]]] = {"free (Table I)": {}, "contact (Table II)": {}}
@@ -394,7 +393,7 @@ def psm_test_sets(robot: Robot, ests: dict[str, Any], table1: dict[str, Any], ta
             out = run_by_episode(est, rec, robot)
             assert out.tau_ext is not None
             e: dict[str, Any] = {"samples": int(rec.n_samples),
-                                 "out_of_range": float(np.mean((out.flags & FLAG_OUT_OF_RANGE) > 0)),
+                                 "out_of_range": out_of_range_share(out),
                                  "out_of_range_channels": out_of_range_channels(out)}
             if free.sum() > 1:
                 e["torque_nrmse_pct"] = float(np.mean(nrmse_pct((y + out.tau_ext)[free], y[free])))
@@ -406,11 +405,13 @@ def psm_test_sets(robot: Robot, ests: dict[str, Any], table1: dict[str, Any], ta
 
 
 def psm_test_set_rows(sets: dict[str, dict[str, dict[str, Any]]]) -> list[list[str]]:
+    from service.bench.user_tests import share_cell
+
     def cell(e: dict[str, Any], key: str, fmt: str = "{:.2f}") -> str:
         return fmt.format(e[key]) if key in e else ""
 
     return [[set_name, LABELS.get(name, name), cell(e, "samples", "{}"), cell(e, "torque_nrmse_pct"),
-             cell(e, "force_nrmse_pct"), cell(e, "out_of_range", "{:.0%}"), e.get("out_of_range_channels", "")]
+             cell(e, "force_nrmse_pct"), share_cell(e.get("out_of_range")), e.get("out_of_range_channels", "")]
             for set_name, models in sets.items() for name, e in models.items()]
 
 

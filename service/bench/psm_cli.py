@@ -20,8 +20,8 @@ def register(app: typer.Typer) -> None:
         threads: Annotated[int, typer.Option(help="torch threads for training (<= 2)")] = 1,
         out_dir: Annotated[Path, typer.Option(help="where the PNGs go")] = Path("runs/bench-psm"),
         write_results: Annotated[bool, typer.Option(help="record a full run in benchmarks/RESULTS.md")] = True,
-        test: Annotated[list[Path] | None, typer.Option("--test", help="your own PSM recording (q, qd, tau; the "
-                                                                       "true wrench for the force metric) to score "
+        test: Annotated[list[Path] | None, typer.Option("--test", help="your own PSM recording (q, qd, tau or cur; "
+                                                                       "the true wrench for the force metric) to score "
                                                                        "beside the built-in sets; repeatable")] = None,
     ) -> None:
         """Seed 002 Tables I-III: per-joint vs single network vs identified model on the dVRK PSM twin."""
@@ -32,7 +32,7 @@ def register(app: typer.Typer) -> None:
         from service.bench.results import write_results_section
         from service.bench.user_tests import cli_test_recordings
 
-        tests = cli_test_recordings(test, bench="psm", robots=("psm",), needs=("tau",))
+        tests = cli_test_recordings(test, bench="psm", robots=("psm",), needs_any=(("tau", "cur"),))
         console = Console()
         cfg = PSMBenchConfig(quick=quick, effects=effects, epochs=epochs, sequence=sequence, seed=seed,
                              threads=min(2, threads), out_dir=out_dir, log=lambda s: console.log(s), tests=tests)

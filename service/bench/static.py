@@ -22,8 +22,14 @@ from typing import Any
 
 import numpy as np
 
-from service.bench.user_tests import TEST_SET_COLUMN, TestRecording, out_of_range_channels
-from service.estimators.base import FLAG_OUT_OF_RANGE, Estimator, JointInputs
+from service.bench.user_tests import (
+    TEST_SET_COLUMN,
+    TestRecording,
+    out_of_range_channels,
+    out_of_range_share,
+    share_cell,
+)
+from service.estimators.base import Estimator, JointInputs
 from service.estimators.gravity import NominalGravity, PointMassGravity, RegressorGravity
 from service.estimators.jacobian import JacobianEstimator
 from service.physics.core import Physics
@@ -261,7 +267,7 @@ def _test_set_entry(outs: dict[str, Any], truth: np.ndarray) -> dict[str, Any]:
         med = median_abs_error(err)
         e: dict[str, Any] = {"median_abs": med.tolist(), "force_reduction": float(1 - med[:3].mean() / pf[:3].mean()),
                              "moment_reduction": float(1 - med[3:].mean() / pf[3:].mean()),
-                             "out_of_range": float(np.mean((out.flags & FLAG_OUT_OF_RANGE) > 0)),
+                             "out_of_range": out_of_range_share(out),
                              "out_of_range_channels": out_of_range_channels(out)}
         if out.sigma is not None:
             e["coverage"] = np.mean(np.abs(err) <= out.sigma, axis=0).tolist()
@@ -277,7 +283,7 @@ def _test_set_rows(results: dict[str, Any]) -> list[list[str]]:
             med = e["median_abs"]
             rows.append([set_name, name, f"{np.mean(med[:3]):.3f}", f"{np.mean(med[3:]):.3f}",
                          f"{100 * e['force_reduction']:.0f}%", "" if cov is None else f"{min(cov):.2f}-{max(cov):.2f}",
-                         f"{100 * e['out_of_range']:.0f}%", e["out_of_range_channels"]])
+                         share_cell(e["out_of_range"]), e["out_of_range_channels"]])
     return rows
 
 

@@ -8,7 +8,7 @@ wrong file fails in seconds with one line naming the fix.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -111,6 +111,20 @@ def flagged_fraction(flags: np.ndarray, bit: int) -> float:
     return float(np.mean((np.asarray(flags) & bit) > 0)) if len(flags) else 0.0
 
 
+def out_of_range_share(out: Any) -> float | None:
+    """Fraction of an estimate's samples outside its model's training envelope; None for a model without one."""
+    from service.estimators.base import FLAG_OUT_OF_RANGE
+
+    if getattr(out, "out_of_range", None) is None:
+        return None
+    return flagged_fraction(out.flags, FLAG_OUT_OF_RANGE)
+
+
+def share_cell(share: float | None) -> str:
+    """'12%', or blank for a model without a training envelope."""
+    return "" if share is None else f"{100 * share:.0f}%"
+
+
 def out_of_range_channels(out: Any, top: int = 3) -> str:
     """The input channels an estimate most often finds outside the training envelope, 'q_3 41%, qd_2 7%'."""
     return channels_out(getattr(out, "out_of_range", None), getattr(out, "input_channels", ()), top)
@@ -130,11 +144,9 @@ def wrench_mae_entry(out: Any, truth: np.ndarray) -> dict[str, Any]:
 
     Also the share of samples outside the training envelope and the channels that leave it most often.
     """
-    from service.estimators.base import FLAG_OUT_OF_RANGE
-
     mae = np.mean(np.abs(np.asarray(out.wrench) - truth), axis=0)
     return {"samples": int(truth.shape[0]), "mae": mae.tolist(), "force_mae": float(mae[:3].mean()),
-            "moment_mae": float(mae[3:].mean()), "out_of_range": flagged_fraction(out.flags, FLAG_OUT_OF_RANGE),
+            "moment_mae": float(mae[3:].mean()), "out_of_range": out_of_range_share(out),
             "out_of_range_channels": out_of_range_channels(out)}
 
 
@@ -146,17 +158,11 @@ WRENCH_MAE_COLUMNS = (TEST_SET_COLUMN, "model", "samples", "force MAE N", "momen
 def wrench_mae_rows(test_sets: dict[str, dict[str, dict[str, Any]]]) -> list[list[str]]:
     """Table rows of {test set: {model: wrench_mae_entry}} in order."""
     return [[set_name, model, str(e["samples"]), f"{e['force_mae']:.2f}", f"{e['moment_mae']:.2f}",
-             f"{100 * e['out_of_range']:.0f}%", e["out_of_range_channels"]]
+             share_cell(e["out_of_range"]), e["out_of_range_channels"]]
             for set_name, models in test_sets.items() for model, e in models.items()]
 
 
-def score_each(tests: Sequence[TestRecording], score: Callable[[TestRecording], dict[str, Any]]
-               ) -> dict[str, Any]:
-    """{label: score(test)} with the file each came from, in the order given."""
-    return {t.label: {"path": str(t.path), "samples": int(t.recording.n_samples)} | score(t) for t in tests}
-
-
-__all__ = ["TEST_SET_COLUMN", "TestRecording", "TestRecordingError", "channels_out", "cli_test_recordings",
-           "flagged_fraction",
-           "load_test_recordings", "markdown_test_sets", "out_of_range_channels", "score_each", "wrench_mae_entry",
-           "wrench_mae_rows", "WRENCH_MAE_COLUMNS"]
+__all__ = ["TEST_SET_COLUMN", "WRENCH_MAE_COLUMNS", "TestRecording", "TestRecordingError", "channels_out",
+           "cli_test_recordings", "flagged_fraction", "load_test_recordings", "markdown_test_sets",
+           "out_of_range_channels", "out_of_range_share", "share_cell", "wrench_mae_entry",
+           "wrench_mae_rows"]

@@ -128,7 +128,7 @@ def test_static_bench_scores_the_recording_beside_the_built_in_set(q3_outside, t
     assert 0 < expected_share < 1
     assert entry["out_of_range"] == pytest.approx(expected_share)
     assert entry["out_of_range_channels"].startswith(f"q_3 {100 * expected_share:.0f}%")
-    assert sets["q3-outside.parquet"]["estimators"]["PFEM"]["out_of_range"] == 0.0  # no envelope: never flagged
+    assert sets["q3-outside.parquet"]["estimators"]["PFEM"]["out_of_range"] is None  # no training envelope
     md = results_markdown(res)
     assert "| q3-outside.parquet | NN_retrain |" in md and "| unlevelled-base | NN_retrain |" in md
 

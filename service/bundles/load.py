@@ -30,10 +30,10 @@ from pydantic import ValidationError
 
 from service.bundles.manifest import MANIFEST, Manifest, sha256_file
 from service.errors import WrenchError
-from service.estimators.contact import ContactSpec, ContactStage
 
 if TYPE_CHECKING:
     from service.estimators.base import Estimator, EstimatorSession, JointInputs, WrenchEstimate
+    from service.estimators.contact import ContactStage
     from service.robots.robot import Robot
 
 #: Files a bundle directory may hold without the manifest listing them.
@@ -137,6 +137,8 @@ class LoadedBundle:
 
 
 def _contact_stage(manifest: Manifest, robot: Any) -> ContactStage | None:
+    from service.estimators.contact import ContactSpec, ContactStage  # Pinocchio: loaded with the estimator
+
     if not hasattr(robot, "model") or getattr(robot, "dof", 0) < 1 or manifest.output_frame not in ("flange", "tool"):
         return None
     c = manifest.contact

@@ -72,7 +72,7 @@ def _tau(robot: Any, rec: Any) -> np.ndarray:
 
 def errors_and_rho(robot: Any, rec: Any, damping: float) -> tuple[np.ndarray, np.ndarray]:
     """Estimation errors [N, 6] of PFEM/DLS on a recording and the pinv row norms [N, 6] at its poses."""
-    from service.estimators.base import JointInputs
+    from service.estimators.base import FLAG_NEAR_SINGULAR, JointInputs
     from service.estimators.gravity import NominalGravity
     from service.estimators.jacobian import JacobianEstimator, observability
     from service.estimators.uncertainty import pinv_row_norms
@@ -83,7 +83,7 @@ def errors_and_rho(robot: Any, rec: Any, damping: float) -> tuple[np.ndarray, np
     out = est.estimate(inputs)
     _, s, _ = observability(est.physics.jacobian(inputs.q, "flange", "local"))
     assert out.weak_directions is not None
-    rho = pinv_row_norms(out.weak_directions, s, damping)
+    rho = pinv_row_norms(out.weak_directions, s, np.where(out.flags & FLAG_NEAR_SINGULAR, damping, 0.0))
     return out.wrench - np.asarray(rec.wrench), rho
 
 

@@ -60,9 +60,10 @@ def near_singular(J: np.ndarray, length_m: float, max_noise_gain: float = DEFAUL
 class JacobianSolver:
     """The SVD-basis solve of J^T F = tau_ext shared by the static estimators, one formula for every batch size.
 
-    For J [N, 6, n] = U S V^T: F = U diag(s / (s² + lambda²)) V^T tau_ext (lambda = 0: the pseudo-inverse; zero
-    gain where s = 0), flags FLAG_NEAR_SINGULAR where a direction's noise gain exceeds `max_noise_gain` N per N·m
-    (`near_singular`, moments scaled by `length_m`), and (with intervals)
+    For J [N, 6, n] = U S V^T: F = U diag(s / (s² + lambda²)) V^T tau_ext, lambda applied only on near-singular
+    rows (elsewhere, and with lambda = 0, the pseudo-inverse; zero gain where s = 0), flags FLAG_NEAR_SINGULAR
+    where a direction's noise gain exceeds `max_noise_gain` N per N·m (`near_singular`, moments scaled by
+    `length_m`), and (with intervals)
     the calibrated half-widths scale_a · (0.5 + 0.5 · rho_a / rho_ref_a), rho_a = |row a of the damped pinv(J^T)|
     (`uncertainty.pinv_row_norms`, `ConformalIntervals.half_width`: the same operations, so the same numbers).
     Every operation is per row (element-wise ufuncs and the same einsum contractions), so a sample answers the
@@ -89,20 +90,25 @@ class JacobianSolver:
         k = self.k
         s = self._padded(s)
         proj = np.einsum("nij,nj->ni", Vt[:, :k, :], tau_ext)  # V^T tau_ext, first k components
-        gain = self._gain(s[:, :k])
+        flags = self._flags(J)
+        gain = self._gain(s[:, :k], flags)
         F = np.einsum("nij,nj->ni", U if k == 6 else U[:, :, :k], gain * proj)
-        return F, s, U, self._flags(J), self._sigma(U, gain)
+        return F, s, U, flags, self._sigma(U, gain)
 
     def observe(self, J: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         """The observability report alone: (s [N, 6], U [N, 6, 6], flags [N] int64, sigma or None)."""
         U, s, _Vt = svd_full(J)
         s = self._padded(s)
-        gain = self._gain(s[:, :self.k]) if self.intervals is not None else None
-        return s, U, self._flags(J), self._sigma(U, gain)
+        flags = self._flags(J)
+        gain = self._gain(s[:, :self.k], flags) if self.intervals is not None else None
+        return s, U, flags, self._sigma(U, gain)
 
-    def _gain(self, sk: np.ndarray) -> np.ndarray:
-        """s / (s² + lambda²), 0 where s = 0 (the same value either branch computes)."""
-        denom = sk**2 if self.damping2 == 0.0 else sk**2 + self.damping2  # x + 0.0 == x for x >= 0
+    def _gain(self, sk: np.ndarray, flags: np.ndarray) -> np.ndarray:
+        """s / (s² + lambda²) on near-singular rows (flags), 1 / s elsewhere; 0 where s = 0."""
+        if self.damping2 == 0.0 or not flags.any():
+            denom = sk**2
+        else:  # damp only where the pose is ill-conditioned in physical units: elsewhere the exact inverse
+            denom = sk**2 + np.where(flags[:, None] != 0, self.damping2, 0.0)
         smallest = sk[:, -1]
         if smallest.shape[0] == 1:
             positive = bool(smallest[0] > 0)

@@ -13,10 +13,15 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def pinv_row_norms(U: np.ndarray, s: np.ndarray, damping: float = 0.0) -> np.ndarray:
-    """Row norms [N, 6] of pinv(J^T) = U diag(1/s) V^T (damped: s/(s² + lambda²)); V orthonormal drops out."""
+def pinv_row_norms(U: np.ndarray, s: np.ndarray, damping: float | np.ndarray = 0.0) -> np.ndarray:
+    """Row norms [N, 6] of pinv(J^T) = U diag(1/s) V^T (damped: s/(s² + lambda²)); V orthonormal drops out.
+
+    `damping` is lambda, one value or one per sample [N] (0 on the rows a damped solve leaves exact).
+    """
+    lam = np.asarray(damping, dtype=float)
+    lam2 = lam[:, None] ** 2 if lam.ndim == 1 else lam**2
     with np.errstate(divide="ignore", invalid="ignore"):
-        gain = np.where(s > 0, s / (s**2 + damping**2), 0.0)
+        gain = np.where(s > 0, s / (s**2 + lam2), 0.0)
     return np.sqrt(np.einsum("nij,nj->ni", U**2, gain**2))
 
 

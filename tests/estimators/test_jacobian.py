@@ -149,7 +149,8 @@ def test_single_sample_fast_path_equals_general_and_batch_bit_for_bit(robot_id, 
     parts = [est.estimate(inp.slice(slice(a, b))) for a, b in [(0, 7), (7, 8), (8, 33), (33, 60)]]
     assert np.array_equal(np.concatenate([p.wrench for p in parts]), batch.wrench)
     # The shared solve is the documented formula: pinv / damped pinv and the conformal half-widths.
-    rho = pinv_row_norms(batch.weak_directions, batch.singular_values, damping)
+    rho = pinv_row_norms(batch.weak_directions, batch.singular_values,
+                         np.where(batch.flags & FLAG_NEAR_SINGULAR, damping, 0.0))  # damped only where flagged
     assert np.array_equal(batch.sigma, intervals.half_width(rho))
     assert batch.flags[: inp.n_samples // 10].all() if robot_id == "iiwa7" else True
 

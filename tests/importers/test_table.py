@@ -350,17 +350,22 @@ def test_bad_cells_name_the_source_column_and_row(tmp_path):
         import_table(write_map(tmp_path, spec), "iiwa7")
 
 
-def test_wrench_in_a_named_link_frame_is_the_same_wrench_at_the_flange(tmp_path):
-    """A wrench given at link_7's origin in its axes: the flange equivalent causes the same joint torques."""
+def test_wrench_in_the_tool_or_a_link_frame_is_the_same_wrench_at_the_flange(tmp_path):
+    """A wrench at the tool point / link_7's origin, in its axes: the flange equivalent causes the same torques."""
     rng = np.random.default_rng(5)
     q = get_robot("iiwa7").random_configurations(8, rng)
-    w_link = rng.normal(size=(8, 6))
-    spec = yaml.safe_load(_wrench_log(tmp_path, "flange", "on_robot", w_link, q).read_text())
-    spec["wrench"]["frame"] = "link_7"
-    rec = import_table(write_map(tmp_path, spec), "iiwa7")
+    w_frame = rng.normal(size=(8, 6))
+    spec = yaml.safe_load(_wrench_log(tmp_path, "flange", "on_robot", w_frame, q).read_text())
     physics = Physics(get_robot("iiwa7"))
-    tau_link = np.einsum("nji,nj->ni", physics.jacobian(q, "link_7", "local"), w_link)
-    tau_flange = np.einsum("nji,nj->ni", physics.jacobian(q, "flange", "local"), rec.wrench)
-    np.testing.assert_allclose(tau_flange, tau_link, rtol=0, atol=1e-10)
-    assert rec.wrench_source_frame == "link_7"
-    assert not np.allclose(rec.wrench[:, 3:], w_link[:, 3:])  # the moment was carried to the flange origin
+    for frame in ("tool", "link_7"):
+        spec["wrench"]["frame"] = frame
+        rec = import_table(write_map(tmp_path, spec), "iiwa7")
+        tau_frame = np.einsum("nji,nj->ni", physics.jacobian(q, frame, "local"), w_frame)
+        tau_flange = np.einsum("nji,nj->ni", physics.jacobian(q, "flange", "local"), rec.wrench)
+        np.testing.assert_allclose(tau_flange, tau_frame, rtol=0, atol=1e-10)
+        assert rec.wrench_source_frame == frame
+    # the iiwa7's tool point is 0.05 m along the flange z: m_F = m_T + p x f
+    spec["wrench"]["frame"] = "tool"
+    rec = import_table(write_map(tmp_path, spec), "iiwa7")
+    np.testing.assert_allclose(rec.wrench[:, 3:], w_frame[:, 3:] + np.cross([0.0, 0.0, 0.05], w_frame[:, :3]),
+                               rtol=0, atol=1e-12)

@@ -42,7 +42,9 @@ def wait_ready(url: str, server: subprocess.Popen, timeout_s: float = 180.0) -> 
     """Poll /readyz until it answers 200; fail if the server exits first or the deadline passes."""
     deadline = time.monotonic() + timeout_s
     while True:
-        assert server.poll() is None, f"wrench serve exited with {server.returncode}"
+        if server.poll() is not None:
+            tail = server.stderr.read()[-3000:] if server.stderr is not None else ""
+            raise AssertionError(f"wrench serve exited with {server.returncode}:\n{tail}")
         try:
             if httpx.get(f"{url}/readyz", timeout=2.0).status_code == 200:
                 return

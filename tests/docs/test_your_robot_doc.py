@@ -38,12 +38,12 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def wait_ready(url: str, server: subprocess.Popen, timeout_s: float = 180.0) -> None:
+def wait_ready(url: str, server: subprocess.Popen, log: Path, timeout_s: float = 180.0) -> None:
     """Poll /readyz until it answers 200; fail if the server exits first or the deadline passes."""
     deadline = time.monotonic() + timeout_s
     while True:
         if server.poll() is not None:
-            tail = server.stderr.read()[-3000:] if server.stderr is not None else ""
+            tail = log.read_text(errors="replace")[-3000:]
             raise AssertionError(f"wrench serve exited with {server.returncode}:\n{tail}")
         try:
             if httpx.get(f"{url}/readyz", timeout=2.0).status_code == 200:
@@ -74,10 +74,11 @@ def test_the_walkthrough_runs_as_written(tmp_path):
     try:
         for block in blocks("bash"):
             if block.strip().startswith("wrench serve"):
-                server = subprocess.Popen(["bash", "-c", f"exec {block.strip()}"], cwd=work, env=env,
-                                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                                          start_new_session=True)
-                wait_ready(url, server)
+                log = tmp_path / "serve.log"
+                with open(log, "w") as sink:  # a file, not a pipe: a chatty server never blocks on it
+                    server = subprocess.Popen(["bash", "-c", f"exec {block.strip()}"], cwd=work, env=env,
+                                              stdout=sink, stderr=subprocess.STDOUT, start_new_session=True)
+                wait_ready(url, server, log)
                 continue
             r = subprocess.run(["bash", "-euo", "pipefail", "-c", block], cwd=work, env=env, capture_output=True,
                                text=True, timeout=600)

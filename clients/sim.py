@@ -170,6 +170,9 @@ class SimulatedController:
         self.t_rec = np.concatenate([[0.0], np.cumsum(dt)])
         first = 0 if start_s is None else int(np.clip(np.searchsorted(t, float(start_s)), 0, len(t) - 1))
         self.start = float(self.t_rec[first])
+        # Row times and cycle times are sums of float periods: a cycle due at a row's time may land 1e-13 s before
+        # it, which replayed the previous row again and skipped the next (one cycle in nine at 1 kHz).
+        self._tolerance = 1e-6 * step
         self.latest: tuple[int, int, AdapterOutput] | None = None  # (cycle, row, output), for live displays
 
     def row_at(self, time_s: float) -> int:
@@ -177,7 +180,7 @@ class SimulatedController:
         x = self.start + time_s
         if self.loop and span > 0:
             x = x % span
-        i = int(np.searchsorted(self.t_rec, x, side="right")) - 1
+        i = int(np.searchsorted(self.t_rec, x + self._tolerance, side="right")) - 1
         return min(max(i, 0), len(self.t_rec) - 1)
 
     def run(self, duration_s: float, *, stop: threading.Event | None = None,

@@ -241,6 +241,9 @@ class Estimator(abc.ABC):
     kind: ClassVar[str]
     #: Whether estimates depend on earlier samples (Kalman filter, window); then `estimate` = fresh session.
     stateful: ClassVar[bool] = False
+    #: Whether the estimator models the inertial torque M(q) qdd + C(q, qd) qd of a moving robot. A static one
+    #: (False) answers through `motion.MotionCheck`: dynamics_ignored and FLAG_DYNAMICS_IGNORED when moving.
+    models_dynamics: ClassVar[bool] = False
 
     def __init__(self, robot: Robot):
         self.robot = robot
@@ -251,9 +254,15 @@ class Estimator(abc.ABC):
 
     def estimate(self, inputs: JointInputs) -> WrenchEstimate:
         """Estimates for a batch; for a stateful estimator the batch is one time-ordered sequence."""
-        if self.stateful:
-            return self.session().step(inputs)
-        return self._estimate(inputs)
+        out = self.session().step(inputs) if self.stateful else self._estimate(inputs)
+        if self.models_dynamics or inputs.qd is None:
+            return out
+        check = self.__dict__.get("_motion_check")
+        if check is None:
+            from service.estimators.motion import MotionCheck  # motion imports this module
+
+            check = self.__dict__["_motion_check"] = MotionCheck(self.robot)
+        return check.mark(inputs, out)
 
     def session(self) -> EstimatorSession:
         return _StatelessSession(self)

@@ -1,7 +1,9 @@
 """Build a runtime estimator from a verified bundle manifest (one builder per estimator kind).
 
 Each estimator module exposes `from_manifest(robot, manifest, bundle_dir) -> Estimator`; this table maps the
-manifest's `kind` to it. Imports are lazy so that serving one kind never loads another's dependencies.
+manifest's `kind` to it. A static kind whose settings say `"dynamics": "nominal"` is served inertia-compensated
+(`motion.InertiaCompensated`: the nominal M qdd + C qd taken out of the measured torque first).
+Imports are lazy so that serving one kind never loads another's dependencies.
 """
 
 from __future__ import annotations
@@ -39,4 +41,9 @@ def estimator_from_manifest(robot: Robot, manifest: Manifest, bundle_dir: Path) 
         if exc.name == module:
             raise UnsupportedEstimator(manifest.kind) from exc
         raise
-    return mod.from_manifest(robot, manifest, bundle_dir)
+    estimator = mod.from_manifest(robot, manifest, bundle_dir)
+    if manifest.settings.get("dynamics", "static") != "static":  # a static model served on a moving robot
+        from service.estimators.motion import wrap_if_configured
+
+        return wrap_if_configured(estimator, manifest.settings)
+    return estimator

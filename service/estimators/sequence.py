@@ -140,6 +140,7 @@ class SequenceEstimator(Estimator):
 
     kind = "sequence"
     stateful = True
+    models_dynamics = True  # a free-motion model of the moving robot: no inertial torque is ignored
 
     def __init__(self, robot: Any, session: ort.InferenceSession | str | Path | bytes, *, window: int,
                  low: Sequence[float] | np.ndarray, high: Sequence[float] | np.ndarray,

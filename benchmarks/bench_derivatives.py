@@ -58,6 +58,38 @@ def _step_time_us(dof: int, repeats: int = 200, block: int = 1000) -> tuple[floa
     return float(np.min(per_block)), float(np.median(per_block))
 
 
+def hopper_lines() -> list[str]:
+    """Real data: derived qd of the hopper test stand (1 kHz, hopping with foot impacts) vs the drives' qd."""
+    from service.physics.derivatives import derive_offline
+
+    folder = ROOT.parent / "shared" / "data" / "hopper_teststand"
+    if not folder.is_dir():
+        return ["(hopper test stand data not found: ../shared/data/hopper_teststand; real-data rows skipped)"]
+    pos = np.loadtxt(folder / "dg_hopper_teststand-joint_positions.dat")
+    vel = np.loadtxt(folder / "dg_hopper_teststand-joint_velocities.dat")
+    n = min(len(pos), len(vel))
+    pos, vel = pos[:n], vel[:n]
+    assert np.array_equal(pos[:, 0], vel[:, 0]), "tick columns differ"
+    t = (pos[:, 0] - pos[0, 0]) / RATE_HZ
+    q, qd_drive = pos[:, 1:], vel[:, 1:]
+    d2 = np.diff(q, 2, axis=0) * RATE_HZ**2
+    naive_noise = 1.4826 * np.median(np.abs(np.diff(d2, 2, axis=0)), axis=0) / np.sqrt(6)
+    out = [f"Hopper test stand (../shared/data/hopper_teststand, {n:,} ticks at 1 kHz, HFE/KFE, hopping): the "
+           "naive second difference has a white-noise part of "
+           f"{naive_noise[0]:.0f}/{naive_noise[1]:.0f} rad/s² (second differences, MAD) on top of the impacts. "
+           "Derived qd against the drives' recorded qd:", "",
+           "| cut-off | rms difference HFE / KFE (rad/s) | correlation | recorded qd std |", "|---|---|---|---|"]
+    for cutoff in (None, 100.0):
+        res = derive_offline(t, q, cutoff_hz=cutoff)
+        assert res.qd is not None
+        diff = np.sqrt(np.mean((res.qd - qd_drive) ** 2, axis=0))
+        corr = [np.corrcoef(res.qd[:, j], qd_drive[:, j])[0, 1] for j in range(2)]
+        out.append(f"| {res.info.cutoff_hz:g} Hz{' (default)' if cutoff is None else ''} | {diff[0]:.3f} / "
+                   f"{diff[1]:.3f} | {corr[0]:.4f} / {corr[1]:.4f} | {qd_drive[:, 0].std():.2f} / "
+                   f"{qd_drive[:, 1].std():.2f} |")
+    return out
+
+
 def main() -> None:
     from service.physics.derivatives import (
         derive_causal,
@@ -120,6 +152,7 @@ def main() -> None:
         best, median = _step_time_us(dof)
         lines.append(f"| CausalDifferentiator.step, {dof} joints (best / median of 200 blocks) | {best:.1f} / "
                      f"{median:.1f} µs | < 20 µs |")
+    lines += ["", *hopper_lines()]
     load = os.getloadavg()[0]
     lines += ["", f"Load average during the run: {load:.1f} on {os.cpu_count()} cores (a shared machine): the best "
                   "block is the cost of a step, the median includes waiting for a core."]

@@ -133,3 +133,26 @@ def test_a_tampered_embedded_urdf_is_not_served(tmp_path):
         r = client.post(f"/v1/robots/{ROBOT}/wrench", json={"q": q[0].tolist(), "tau": tau[0].tolist()})
     assert r.status_code == 503
     assert "sha256 mismatch" in r.json()["detail"] and "robot/arm6.urdf" in r.json()["detail"]
+
+
+def test_a_user_bundle_uploads_into_a_registry_that_never_saw_the_robot(tmp_path):
+    """PUT of the bundle's tar: the registry builds the robot from the embedded description and serves it."""
+    import io
+    import tarfile
+
+    made = create_bundle(DATA / "arm6.urdf", "pfem", tmp_path / "made")
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w") as tar:
+        tar.add(made.path, arcname="pfem-1")
+    root = tmp_path / "served"
+    root.mkdir()
+    registry = Registry(root, "tok")
+    app = create_app(Settings(registry=root, token="tok", grpc_port=None), registry)
+    q, tau = samples(2)
+    with TestClient(app, raise_server_exceptions=False) as client:
+        r = client.put(f"/v1/robots/{ROBOT}/models/pfem-1", content=buf.getvalue(),
+                       headers={"Authorization": "Bearer tok", "content-type": "application/x-tar"})
+        assert r.status_code == 201, r.text
+        r = client.post(f"/v1/robots/{ROBOT}/wrench", json={"q": q.tolist(), "tau": tau.tolist()})
+    assert r.status_code == 200, r.text
+    assert np.array_equal(np.array(r.json()["wrench"]), direct(registry, q, tau).wrench)

@@ -52,6 +52,8 @@ def inspect(
     t.add_row("kind", m.kind)
     t.add_row("robot", f"{m.robot.id} (description {m.robot.description_sha256[:12]}...)")
     t.add_row("joints", ", ".join(m.robot.joint_names))
+    if m.robot.description_files:
+        t.add_row("robot files", ", ".join(m.robot.description_files) + " (embedded)")
     t.add_row("output frame", m.output_frame)
     t.add_row("manifest sha256", digest)
     if m.features is not None:
@@ -222,6 +224,14 @@ def create(
                                                                     "mapping's damping (default 0)")] = None,
     free_force: Annotated[float, typer.Option("--free-force", help="identified: rows whose recorded |f| is at "
                                                                    "most this (N) count as free motion")] = 0.0,
+    contact: Annotated[str | None, typer.Option("--contact", help="default contact model: wrench, force, "
+                                                                  "force_on_link or joint_torque")] = None,
+    point: Annotated[str | None, typer.Option("--point", help="contact point: flange or tool, or a link name "
+                                                              "(force_on_link)")] = None,
+    axes: Annotated[str | None, typer.Option("--axes", help="axes of the answer: flange, tool, base or world")]
+    = None,
+    offset: Annotated[str | None, typer.Option("--offset", help="contact point offset in the point frame, m: "
+                                                                "'x,y,z'")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="replace an existing version")] = False,
 ) -> None:
     """Make a self-contained bundle for your own robot (its description embedded) in a registry."""
@@ -247,11 +257,26 @@ def create(
         bad(f"--robot {robot}: no such file (give the URDF, with its sidecar .yaml beside it)")
     if damping is not None and damping < 0:
         bad("--damping must be >= 0")
+    from service.estimators.contact import CONTACT_AXES, CONTACT_MODELS
+
+    if contact is not None and contact not in CONTACT_MODELS:
+        bad(f"--contact must be one of {', '.join(CONTACT_MODELS)}, got {contact!r}")
+    if axes is not None and axes not in CONTACT_AXES:
+        bad(f"--axes must be one of {', '.join(CONTACT_AXES)}, got {axes!r}")
+    spec: dict[str, Any] = {k: v for k, v in (("model", contact), ("point", point), ("axes", axes)) if v is not None}
+    if offset is not None:
+        try:
+            values = [float(v) for v in offset.split(",")]
+        except ValueError:
+            values = []
+        if len(values) != 3:
+            bad(f"--offset {offset!r}: give three numbers in metres, e.g. 0,0,0.05")
+        spec["offset_m"] = values
     assert registry is not None
     try:
         registry.mkdir(parents=True, exist_ok=True)
         made = create_bundle(robot, kind, registry, version=version, recording=recording, damping=damping,
-                             free_force_n=free_force, overwrite=overwrite,
+                             free_force_n=free_force, contact=spec or None, overwrite=overwrite,
                              command=shlex.join(["wrench", *sys.argv[1:]]))
     except WrenchError as exc:
         bad(str(exc))

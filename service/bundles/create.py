@@ -3,7 +3,8 @@
 Kinds:
 - `pfem`: Jacobian-transpose pseudo-inverse on the nominal gravity model of the description, F = pinv(J^T)(-tau_delta)
   at the flange, flange axes (service/estimators/jacobian.py); nothing is fitted.
-- `dls`: the same with damped least squares (lambda = `damping`, default 0.05).
+- `dls`: the same with damped least squares (lambda = `damping`, default 0.05); the contact model's near-singular
+  directions are damped with the same lambda in metres.
 - `identified`: the rigid-body + Coulomb + viscous + offset model of service/estimators/identified.py, fitted by
   least squares on the free-motion rows of a recording (qdd by the runtime's backward difference of qd), served as
   a `residual` bundle: tau_ext = tau_model(q, qd, qdd) - tau_measured, F = J^-T tau_ext
@@ -119,10 +120,32 @@ def load_for_robot(path: Path, robot: Robot) -> Recording:
     return rec
 
 
+def default_contact(robot: Robot, given: dict[str, Any] | None, damping_m: float = 0.0) -> dict[str, Any] | None:
+    """The manifest's default contact: `given` (model, point, offset_m, axes) over the robot's default.
+
+    `damping_m` (m) damps the contact solve's near-singular directions (service.estimators.contact). The spec is
+    built against the robot here, so a link that does not exist is refused before anything is written. None
+    when nothing is given and nothing is damped (the robot's default then applies at run time).
+    """
+    from service.estimators.contact import ContactSolver, ContactSpec
+
+    if not given and damping_m == 0.0:
+        return None
+    spec = ContactSpec.parse(given or None, ContactSpec.default_for(robot))
+    ContactSolver(robot, spec, damping_m=damping_m)
+    return spec.to_dict() | {"damping_m": float(damping_m)}
+
+
 def create_bundle(robot_path: str | Path, kind: str, registry: str | Path, *, version: str | None = None,
                   recording: str | Path | None = None, damping: float | None = None, free_force_n: float = 0.0,
-                  overwrite: bool = False, command: str = "wrench bundle create") -> Created:
-    """Write a self-contained bundle for the robot described at `robot_path` (URDF + sidecar, or a DH YAML)."""
+                  contact: dict[str, Any] | None = None, overwrite: bool = False,
+                  command: str = "wrench bundle create") -> Created:
+    """Write a self-contained bundle for the robot described at `robot_path` (URDF + sidecar, or a DH YAML).
+
+    `contact` (model, point, offset_m, axes) sets the bundle's default contact model. A `dls` bundle damps the
+    flange wrench's solve with lambda = `damping` and, with the same number in metres, the contact solve's
+    near-singular directions.
+    """
     from service.bundles.embedded import embedded_sources
     from service.bundles.manifest import sha256_file
     from service.bundles.write import FileSource, provenance, write_bundle
@@ -148,7 +171,7 @@ def create_bundle(robot_path: str | Path, kind: str, registry: str | Path, *, ve
         lam = 0.0 if kind == "pfem" else (DEFAULT_DLS_DAMPING if damping is None else float(damping))
         label = "PFEM (Jacobian-transpose pseudo-inverse)" if kind == "pfem" else f"DLS (lambda {lam:g})"
         fields = dict(kind="jacobian", gravity={"kind": "nominal"}, settings={"damping": lam},
-                      valid_ranges=q_range)
+                      valid_ranges=q_range, contact=default_contact(robot, contact, lam))
         notes = f"{label} on the nominal gravity model of the robot description"
         summary = label
     else:
@@ -166,6 +189,7 @@ def create_bundle(robot_path: str | Path, kind: str, registry: str | Path, *, ve
         tau_model = model.predict(rec.q[rows], rec.qd[rows], qdd, rec.gravity[rows])
         rms = np.sqrt(np.mean((tau_model - measured_torque(robot, rec)[rows]) ** 2, axis=0))
         fields = dict(kind="residual", settings=settings, valid_ranges=q_range,
+                      contact=default_contact(robot, contact),
                       benchmarks={"fit": {"free_motion_samples": n_fit, "torque_rms_residual": [
                           float(f"{v:.4g}") for v in rms], "units": list(robot.torque_units)}})
         notes = (f"identified rigid-body + Coulomb + viscous + offset model, least squares on {n_fit} free-motion "

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 from service.bundles.load import BundleVerificationError, _safe_relpath, verify_bundle
 from service.bundles.manifest import (
     MANIFEST,
+    ContactSpecModel,
     ExtraFile,
     FeatureSpecModel,
     GravitySpec,
@@ -167,6 +168,7 @@ def write_bundle(
     valid_ranges: Mapping[str, Sequence[float]] | None = None,
     settings: Mapping[str, Any] | None = None,
     benchmarks: Mapping[str, Any] | None = None,
+    contact: ContactSpecModel | Mapping[str, Any] | None = None,
     networks: Sequence[NetworkSource] = (),
     files: Sequence[FileSource] = (),
     robot_description: Sequence[str] = (),
@@ -182,7 +184,8 @@ def write_bundle(
     written and `BundleVerificationError` lists the failed checks (a `Robot` that is not shipped is verified
     against itself; a shipped one against the installed description). `robot_description` names the entries of
     `files` that hold the robot's own description (the YAML first, then the URDF it names): the bundle then
-    carries its robot, and is verified by building the robot from those copies.
+    carries its robot, and is verified by building the robot from those copies. `contact`: the default contact
+    model requests and streams get (None: the robot's default, `ContactSpec.default_for`).
     """
     from service.robots import get_robot, list_robot_ids
 
@@ -232,6 +235,7 @@ def write_bundle(
             networks=net_entries, files=file_entries,
             valid_ranges={k: [float(x) for x in v] for k, v in (valid_ranges or {}).items()},
             settings=dict(settings or {}), provenance=prov, benchmarks=dict(benchmarks or {}),
+            contact=_as_model(contact, ContactSpecModel),
         )
         (tmp / MANIFEST).write_text(manifest_json(manifest), encoding="utf-8")
         if readme is not None:

@@ -150,3 +150,27 @@ def test_a_urdf_without_its_sidecar_is_refused(tmp_path):
     r = runner.invoke(app, ["bundle", "create", "--robot", str(tmp_path / "lonely.urdf"), "--kind", "pfem",
                             "--registry", str(tmp_path / "models")])
     assert r.exit_code == 2 and "sidecar" in r.output
+
+
+def test_the_default_contact_model_is_set_at_creation(tmp_path):
+    from service.estimators.contact import ContactSpec
+
+    root = tmp_path / "models"
+    r = runner.invoke(app, ["bundle", "create", "--robot", str(DATA / "arm3.urdf"), "--kind", "pfem", "--registry",
+                            str(root), "--contact", "force", "--axes", "world", "--offset", "0,0,0.05"])
+    assert r.exit_code == 0, r.output
+    bundle = load_bundle(root / "user_arm3" / "pfem-1")
+    assert bundle.manifest.contact.model == "force" and bundle.manifest.contact.damping_m == 0.0
+    assert bundle.contact.default == ContactSpec(model="force", point="tool", offset_m=(0.0, 0.0, 0.05), axes="world")
+    dls = create_bundle(DATA / "arm3.urdf", "dls", root, damping=0.02)
+    manifest = load_bundle(dls.path).manifest
+    assert manifest.settings["damping"] == 0.02 and manifest.contact.damping_m == 0.02
+    plain = load_bundle(create_bundle(DATA / "arm3.urdf", "pfem", root).path)
+    assert plain.manifest.contact is None and plain.contact.default == ContactSpec.default_for(plain.robot)
+
+
+def test_a_contact_point_the_robot_lacks_is_refused_before_writing(tmp_path):
+    r = runner.invoke(app, ["bundle", "create", "--robot", str(DATA / "arm3.urdf"), "--kind", "pfem", "--registry",
+                            str(tmp_path / "models"), "--contact", "force_on_link", "--point", "wing"])
+    assert r.exit_code == 2 and "'wing' is not a link" in r.output
+    assert not (tmp_path / "models" / "user_arm3").exists()

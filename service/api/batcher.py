@@ -64,7 +64,7 @@ class Batcher:
         for group in groups.values():
             if len(group) > 1:
                 try:
-                    est = self._estimate(_concat([g[0] for g in group]))
+                    est = self._estimate(concat_inputs([g[0] for g in group]))
                 except Exception:  # one bad sample must not fail the others: retry one by one
                     pass
                 else:
@@ -85,7 +85,8 @@ class Batcher:
                         fut.set_result((one, 0))
 
 
-def _concat(parts: list[JointInputs]) -> JointInputs:
+def concat_inputs(parts: list[JointInputs]) -> JointInputs:
+    """Rows of several JointInputs of the same channels, in order, as one (no per-field checks)."""
     values: dict[str, Any] = {}
     first = parts[0].__dict__
     for f in _FIELDS:

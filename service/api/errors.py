@@ -60,6 +60,22 @@ class TooManySessions(WrenchError):
         super().__init__(f"the server already carries {limit} streaming sessions; retry later or on another replica")
 
 
+class TooManyFromClient(WrenchError):
+    http_status = 429
+
+    def __init__(self, limit: int, client: str):
+        super().__init__(f"client {client} already holds {limit} streaming sessions (the per-client cap, "
+                         "WRENCH_MAX_SESSIONS_PER_CLIENT); close one or share a session")
+
+
+class HelloTimeout(WrenchError):
+    http_status = 408
+
+    def __init__(self, seconds: float):
+        super().__init__(f"no hello within {seconds:g} s of the connection; send the hello first "
+                         "(WRENCH_HELLO_TIMEOUT_S sets the limit)")
+
+
 class ProtocolError(WrenchError):
     """A streaming message breaks the session protocol (hello missing, unknown message type)."""
 

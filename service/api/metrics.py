@@ -61,6 +61,19 @@ class Metrics:
                                        "Streamed answers sent later than one sample period after the sample arrived, "
                                        "by the session's declared rate (rate class, Hz)",
                                        ["robot", "kind", "rate"], registry=r)
+        self.samples_skipped = Counter(
+            "wrench_samples_skipped_total", "Streamed samples never estimated: a newer sample of the session "
+            "superseded them while the server was behind (answered by the next answer's `skipped` count)",
+            ["robot", "kind", "transport"], registry=r)
+        self.samples_late = Counter(
+            "wrench_samples_late_total", "Streamed samples that waited past their deadline with nothing newer "
+            "(answered by a `skipped` frame, no estimate)", ["robot", "kind", "transport"], registry=r)
+        self.admission_refused = Counter(
+            "wrench_sessions_refused_total", "Streaming connections refused or closed before their session "
+            "(max_sessions, per-client cap, hello timeout)", ["transport", "reason"], registry=r)
+        self.batch_window_seconds = Gauge(
+            "wrench_batch_window_seconds", "Cross-session batching window of streamed samples (0: same "
+            "event-loop turn only)", registry=r)
         self.estimates = Counter("wrench_estimates_total", "Samples estimated (HTTP, gRPC unary, streams)",
                                  ["robot", "kind", "transport"], registry=r)
         self.errors = Counter("wrench_errors_total", "Refused requests and samples by reason", ["reason"], registry=r)
@@ -128,7 +141,8 @@ class SessionMetrics:
 
     FLUSH_EVERY = 256
 
-    def __init__(self, m: Metrics, robot: str, kind: str, rate_hz: float | None = None):
+    def __init__(self, m: Metrics, robot: str, kind: str, rate_hz: float | None = None,
+                 transport: str = "websocket"):
         self.parse = BatchedHistogram(m.stage_seconds.labels("parse", robot, kind))
         self.estimate = BatchedHistogram(m.stage_seconds.labels("estimate", robot, kind))
         self.filter = BatchedHistogram(m.stage_seconds.labels("filter", robot, kind))
@@ -142,7 +156,9 @@ class SessionMetrics:
         self._dropped = m.samples_dropped.labels(robot, kind)
         self._misses = m.deadline_misses.labels(robot, kind, rate_class(rate_hz))
         self._estimates = m.estimates.labels(robot, kind, "stream")
-        self.n_in = self.n_out = self.n_dropped = self.n_misses = 0
+        self._skipped = m.samples_skipped.labels(robot, kind, transport)
+        self._late = m.samples_late.labels(robot, kind, transport)
+        self.n_in = self.n_out = self.n_dropped = self.n_misses = self.n_skipped = self.n_late = 0
         self.pending = 0
         self.last_flush = time.perf_counter()
 
@@ -178,11 +194,15 @@ class SessionMetrics:
             h.flush()
         if self.n_in:
             self._in.inc(self.n_in)
-            self._estimates.inc(self.n_in)
+            self._estimates.inc(max(self.n_in - self.n_skipped - self.n_late, 0))  # skipped: never estimated
         if self.n_out:
             self._out.inc(self.n_out)
         if self.n_dropped:
             self._dropped.inc(self.n_dropped)
         if self.n_misses:
             self._misses.inc(self.n_misses)
-        self.n_in = self.n_out = self.n_dropped = self.n_misses = 0
+        if self.n_skipped:
+            self._skipped.inc(self.n_skipped)
+        if self.n_late:
+            self._late.inc(self.n_late)
+        self.n_in = self.n_out = self.n_dropped = self.n_misses = self.n_skipped = self.n_late = 0

@@ -45,13 +45,16 @@ from service.api.codec import (
     request_contact,
 )
 from service.api.errors import InvalidField, ProtocolError
-from service.estimators.base import JointInputs
+from service.errors import WrenchError
+from service.estimators.base import FLAG_WARMING_UP, JointInputs
 from service.physics.core import STANDARD_GRAVITY
 
 SAMPLE_CHANNELS = frozenset({"q", "qd", "qdd", "tau", "cur", "g", "load_mass", "load_com", "fap", "ft",
                              "tendon_pos", "tendon_tension"})
 HELLO_FIELDS = frozenset({"type", "version", "rate_hz", "channels", "payload", "fap", "g", "framing",
-                          "drift_time_constant_s", "contact"})
+                          "drift_time_constant_s", "contact", "deadline_s", "derive"})
+#: Channels a session may derive from q (causally, service.physics.derivatives.CausalDifferentiator).
+DERIVABLE = ("qd", "qdd")
 _session_ids = itertools.count(1)
 _INPUT_FIELDS = tuple(JointInputs.__dataclass_fields__)
 
@@ -150,6 +153,16 @@ class StreamSession:
             rate = float(rate)
         self.rate_hz: float | None = rate
         self.period = 1.0 / rate if rate else None
+        # Latency bound (service.api.realtime): seconds a sample may wait before its estimate starts. Default two
+        # sample periods; no rate and no deadline_s, or deadline_s 0: none (every sample answered, in order).
+        deadline = hello.get("deadline_s", None if self.period is None
+                             else state.settings.deadline_periods * self.period)
+        if deadline is not None:
+            if isinstance(deadline, bool) or not isinstance(deadline, int | float) or not (
+                    0 <= deadline <= 60 and math.isfinite(deadline)):
+                raise InvalidField("deadline_s", "expected seconds in [0, 60] (0: no deadline) or null")
+            deadline = float(deadline) or None
+        self.deadline_s: float | None = deadline
         self.framing = hello.get("framing", "json")
         if self.framing not in ("json", "msgpack"):
             raise InvalidField("framing", "expected 'json' or 'msgpack'")
@@ -174,7 +187,8 @@ class StreamSession:
             raise InvalidField("channels", f"robot {robot_id} does not measure {absent[0]!r} (no "
                                            f"{'F/T sensor' if absent[0] == 'ft' else 'tendons'}) and its "
                                            f"{self.bundle.manifest.kind} model does not read it")
-        missing = [c for c in spec.required if c not in channels]
+        self.derived, self.differentiator = self._derivation(hello.get("derive"), channels)
+        missing = [c for c in spec.required if c not in channels and c not in self.derived]
         if missing or (spec.one_of and not (set(spec.one_of) & set(channels))):
             what = "q and tau or cur" if spec.one_of and spec.required == ("q",) else spec.describe()
             raise InvalidField("channels", f"must include {what} (the {self.bundle.manifest.kind} model of "
@@ -204,9 +218,14 @@ class StreamSession:
         self.dropped = 0
         self.last_flags = 0
         self.n_in = 0
+        self.n_derived = 0
+        self.derive_warm = 0
+        # samples until the causal filter has settled: its delay plus the two-sample difference stencil
+        self.derive_settle = (0 if self.differentiator is None
+                              else int(math.ceil(self.differentiator.info.delay_s * (self.rate_hz or 0.0))) + 2)
         self.generation = -1
         self.stale = False
-        self.metrics = state.session_metrics(robot_id, self.kind, self.rate_hz)
+        self.metrics = state.session_metrics(robot_id, self.kind, self.rate_hz, transport)
         self._lower = self.limits.lower.tolist()
         self._upper = self.limits.upper.tolist()
         # 0: a joint vector, 1: a 3-vector, 2: a mass, 3: a joint vector checked only (JointInputs has no qdd),
@@ -219,6 +238,25 @@ class StreamSession:
         # Stateless estimators: samples of concurrent sessions on this bundle may be estimated together.
         self.batcher = None if self.estimator.stateful else state.acquire_batcher(self.bundle)
 
+    def _derivation(self, derive: Any, channels: list[str]) -> tuple[tuple[str, ...], Any]:
+        """The channels derived from q in this session (`"derive": true` or ["qd", "qdd"]) and their filter."""
+        if derive is None or derive is False:
+            return (), None
+        if derive is True:
+            derive = [c for c in DERIVABLE if c not in channels]
+        if not isinstance(derive, list) or not all(isinstance(c, str) and c in DERIVABLE for c in derive):
+            raise InvalidField("derive", "expected true or a list of qd, qdd")
+        both = [c for c in derive if c in channels]
+        if both:
+            raise InvalidField("derive", f"{both[0]} is both sent and derived; leave it out of channels or derive")
+        if "q" not in channels:
+            raise InvalidField("derive", "derivatives come from q: include q in channels")
+        if not self.rate_hz:
+            raise InvalidField("derive", "deriving qd/qdd causally needs the stream's rate_hz in the hello")
+        from service.physics.derivatives import CausalDifferentiator
+
+        return tuple(dict.fromkeys(derive)), CausalDifferentiator(self.dof, self.rate_hz)
+
     # --- session info and controls ----------------------------------------------------------------------------------
     def info(self) -> dict[str, Any]:
         s = self.state.settings
@@ -229,7 +267,13 @@ class StreamSession:
             "framing": self.framing, "stateful": bool(self.estimator.stateful),
             "payload": self._payload_dict(), "drift_time_constant_s": self.drift_tc,
             "queue_size": s.queue_size, "slow_consumer": s.slow_consumer, "joint_limit_policy": self.policy,
-        } | self._contact_info()
+            "deadline_s": self.deadline_s, "batch_window_us": s.batch_window_us,
+        } | self._contact_info() | self._derived_info()
+
+    def _derived_info(self) -> dict[str, Any]:
+        if self.differentiator is None:
+            return {}
+        return {"derived": {"channels": list(self.derived), **self.differentiator.info.to_dict()}}
 
     def _frame(self) -> str:
         return self.bundle.manifest.output_frame if self.contact_spec is None else self.contact_spec.axes
@@ -299,6 +343,9 @@ class StreamSession:
             self.drift = on
         elif kind == "reset":
             self.est_session.reset()
+            if self.differentiator is not None:
+                self.differentiator.reset()
+                self.derive_warm = 0
             self.offset = np.zeros(6)
             self.tared = self.tare_pending = self.drift = False
             self.last_raw = None
@@ -321,6 +368,30 @@ class StreamSession:
         else:
             est, row = self.est_session.step(prepared[0]), 0
         return self.finish(prepared, est, row, t_recv, t1, time.perf_counter())
+
+    async def sample_folded(self, earlier: list[dict[str, Any]], msg: dict[str, Any],
+                            t_recv: float) -> tuple[dict[str, Any], int]:
+        """A stateful model's answer to `msg` after stepping through the skipped samples `earlier` first.
+
+        One batched step over earlier + [msg] (the state sees every sample, in order, as if none was skipped);
+        the answer is the last row's. Earlier samples that fail their checks are left out. Returns the answer
+        and the number of earlier samples the state saw.
+        """
+        prepared = self.prepare(msg)
+        rows = []
+        for m in earlier:
+            try:
+                rows.append(self.prepare(m)[0])
+            except WrenchError:
+                continue
+        t1 = time.perf_counter()
+        if not rows:
+            est = self.est_session.step(prepared[0])
+            return self.finish(prepared, est, 0, t_recv, t1, time.perf_counter()), 0
+        from service.api.batcher import concat_inputs
+
+        est = self.est_session.step(concat_inputs([*rows, prepared[0]]))
+        return self.finish(prepared, est, len(rows), t_recv, t1, time.perf_counter()), len(rows)
 
     def sample(self, msg: dict[str, Any], t_recv: float) -> dict[str, Any]:
         """Estimate one sample (synchronously, no batching): the answer dict."""
@@ -376,7 +447,30 @@ class StreamSession:
                     break
         if t is not None:
             fields["t"] = np.array([float(t)])
+        if self.differentiator is not None:
+            flags |= self._derive(fields, t)
         return _inputs(fields), flags, seq, t
+
+    def _derive(self, fields: dict[str, Any], t: Any) -> int:
+        """Fill the derived channels of one sample; a gap in time restarts the filter (warming_up meanwhile)."""
+        from service.physics.derivatives import DerivativeError
+
+        diff = self.differentiator
+        self.n_derived += 1
+        t_s = float(t) if t is not None else self.n_derived * (self.period or 0.0)
+        q_row = fields["q"][0]
+        try:
+            qd, qdd = diff.step(q_row, t_s)
+        except DerivativeError:
+            diff.reset()
+            self.derive_warm = 0
+            qd, qdd = diff.step(q_row, t_s)
+        if "qd" in self.derived:
+            fields["qd"] = qd[None]
+        if "qdd" in self.derived:
+            fields["qdd"] = qdd[None]
+        self.derive_warm += 1
+        return FLAG_WARMING_UP if self.derive_warm <= self.derive_settle else 0
 
     def _sensor(self, value: Any, name: str) -> np.ndarray:
         """A sensor vector of one sample ([k] numbers, finite, of the length the bundle needs) as [1, k]."""

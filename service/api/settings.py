@@ -33,7 +33,29 @@ class Settings(BaseSettings):
     slow_consumer: Literal["drop-oldest", "close"] = Field(
         default="drop-oldest",
         description="full answer queue: drop the oldest answer (counted) or close the session")
-    max_sessions: int = Field(default=64, gt=0, description="concurrent streaming sessions (WebSocket + gRPC)")
+    max_sessions: int = Field(
+        default=64, gt=0, description="concurrent streaming sessions (WebSocket + gRPC), counted from the accept "
+                                      "(a connection still in its hello counts)")
+    max_sessions_per_client: int = Field(
+        default=16, gt=0, description="concurrent streaming sessions from one client address")
+    hello_timeout_s: float = Field(
+        default=2.0, gt=0, description="seconds a new stream may take to send its hello (then closed)")
+    deadline_periods: float = Field(
+        default=2.0, gt=0, description="default deadline of a streamed sample, in sample periods of the hello's "
+                                       "rate_hz (a hello may set deadline_s instead)")
+    fold_max: int = Field(
+        default=16, ge=0, description="skipped samples a stateful model still steps through (in one batched call) "
+                                      "before the newest; older skipped ones are a gap in its state")
+    batch_window_us: float = Field(
+        default=0.0, ge=0, description="cross-session batching: how long a streamed sample may wait for other "
+                                       "sessions' samples of the same model (0: only those ready in the same "
+                                       "event-loop turn)")
+    large_batch_samples: int = Field(
+        default=4096, gt=0, description="estimate requests with more samples run in a worker thread, in chunks")
+    large_body_bytes: int = Field(
+        default=256 << 10, gt=0, description="estimate request bodies above this size are parsed in a worker thread")
+    batch_workers: int = Field(
+        default=1, gt=0, description="large estimate requests served at once (others wait; bounds memory)")
     max_rate_hz: float = Field(default=10_000.0, gt=0, description="highest sample rate a hello may declare")
     drift_time_constant_s: float = Field(
         default=30.0, gt=0, description="default drift-tracking low-pass time constant, s")

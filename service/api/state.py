@@ -14,7 +14,7 @@ import numpy as np
 
 from service.api.batcher import Batcher
 from service.api.codec import RobotLimits
-from service.api.errors import NotReady
+from service.api.errors import NotReady, TooManyFromClient, TooManySessions
 from service.api.metrics import Metrics, SessionMetrics
 from service.api.settings import Settings
 from service.errors import WrenchError
@@ -51,7 +51,8 @@ class ServiceState:
         self.registry = registry
         self.metrics = metrics or Metrics()
         self.generation = 0
-        self.sessions = 0
+        self.sessions = 0  # streaming connections admitted and not yet closed (handshakes included)
+        self._per_client: dict[str, int] = {}
         self.ready: dict[str, dict[str, Any]] = {}
         self._robots: list[str] | None = None
         self._limits: weakref.WeakKeyDictionary[Robot, RobotLimits] = weakref.WeakKeyDictionary()
@@ -108,8 +109,38 @@ class ServiceState:
             if b.sessions <= 0:
                 del self._batchers[id(bundle)]
 
-    def session_metrics(self, robot: str, kind: str, rate_hz: float | None = None) -> SessionMetrics:
-        return SessionMetrics(self.metrics, robot, kind, rate_hz)
+    def session_metrics(self, robot: str, kind: str, rate_hz: float | None = None,
+                        transport: str = "websocket") -> SessionMetrics:
+        return SessionMetrics(self.metrics, robot, kind, rate_hz, transport)
+
+    # --- admission --------------------------------------------------------------------------------------------------
+    def admit(self, transport: str, client: str) -> Admitted:
+        """Count a new streaming connection from its accept (before its hello), or refuse it.
+
+        Check and count happen with no await between them on the event loop's thread: atomic, so N concurrent
+        handshakes cannot all pass a limit of max_sessions. The caller releases the ticket when the connection
+        ends, whatever happened.
+        """
+        s = self.settings
+        if self.sessions >= s.max_sessions:
+            self.metrics.admission_refused.labels(transport, "max_sessions").inc()
+            raise TooManySessions(s.max_sessions)
+        held = self._per_client.get(client, 0)
+        if held >= s.max_sessions_per_client:
+            self.metrics.admission_refused.labels(transport, "per_client").inc()
+            raise TooManyFromClient(s.max_sessions_per_client, client)
+        self.sessions += 1
+        self._per_client[client] = held + 1
+        return Admitted(self, client)
+
+    def _release(self, client: str) -> None:
+        self.sessions -= 1
+        left = self._per_client.get(client, 1) - 1
+        if left > 0:
+            self._per_client[client] = left
+        else:
+            self._per_client.pop(client, None)
+
 
     # --- registry changes -------------------------------------------------------------------------------------------
     def changed(self) -> None:
@@ -146,3 +177,17 @@ class ServiceState:
     @property
     def is_ready(self) -> bool:
         return bool(self.ready) and all(s.get("ok") for s in self.ready.values())
+
+
+class Admitted:
+    """One admitted streaming connection; `release()` (idempotent) gives its place back."""
+
+    __slots__ = ("state", "client", "released")
+
+    def __init__(self, state: ServiceState, client: str):
+        self.state, self.client, self.released = state, client, False
+
+    def release(self) -> None:
+        if not self.released:
+            self.released = True
+            self.state._release(self.client)

@@ -17,21 +17,15 @@ from typing import Any
 from pydantic import ValidationError
 
 from service.api.codec import dumps_json, dumps_msgpack, loads_json, loads_msgpack
-from service.api.errors import ProtocolError, TooManySessions, reason
+from service.api.errors import HelloTimeout, ProtocolError, reason
 from service.api.outqueue import OutQueue, SlowConsumer
+from service.api.realtime import CONTROL, ERROR, SAMPLE, Realtime, error_frame
 from service.api.schemas import Answer, Hello, Sample
 from service.api.session import StreamSession
 from service.errors import WrenchError
 from service.estimators.base import JointInputs
 
 log = logging.getLogger("wrench.api")
-
-
-def error_frame(exc: BaseException, seq: Any = None) -> dict[str, Any]:
-    if isinstance(exc, WrenchError):
-        return {"type": "error", "seq": seq, "error": reason(exc), "detail": str(exc)}
-    return {"type": "error", "seq": seq, "error": "internal", "detail": "internal error; the sample was not "
-            "estimated and the session stays open (see the server log)"}
 
 
 def _close_reason(text: str) -> str:
@@ -52,10 +46,18 @@ class StreamEndpoint:
             return
         await send({"type": "websocket.accept"})
         robot = scope.get("path_params", {}).get("robot", "")
+        client = scope.get("client")
+        ticket = None
+        session = None
         try:
-            if state.sessions >= state.settings.max_sessions:
-                raise TooManySessions(state.settings.max_sessions)
-            msg = await receive()
+            # Admission counts this connection from now on: a handshake still waiting for its hello holds a place.
+            ticket = state.admit("websocket", str(client[0]) if client else "unknown")
+            timeout = state.settings.hello_timeout_s
+            try:
+                msg = await asyncio.wait_for(receive(), timeout)
+            except TimeoutError:
+                state.metrics.admission_refused.labels("websocket", "hello_timeout").inc()
+                raise HelloTimeout(timeout) from None
             if msg["type"] != "websocket.receive":
                 return
             text = msg.get("text")
@@ -72,10 +74,68 @@ class StreamEndpoint:
             await send({"type": "websocket.send", "text": dumps_json(error_frame(RuntimeError())).decode()})
             await send({"type": "websocket.close", "code": 1011, "reason": "internal error"})
             return
-        try:
-            await self._run(session, receive, send)
         finally:
+            if session is None and ticket is not None:
+                ticket.release()
+        gauge = state.metrics.active_sessions.labels("websocket")
+        gauge.inc()
+        try:
+            if session.deadline_s is None:
+                await self._run(session, receive, send)
+            else:
+                await self._run_realtime(session, receive, send)
+        finally:
+            gauge.dec()
+            ticket.release()
             session.close()
+
+    async def _run_realtime(self, session: StreamSession, receive: Any, send: Any) -> None:
+        """A session with a deadline (service.api.realtime): this task reads eagerly, a sender task sends."""
+        settings = self.state.settings
+        binary = session.framing == "msgpack"
+        encode = dumps_msgpack if binary else dumps_json
+        key = "bytes" if binary else "text"
+        now = time.perf_counter
+        errors = self.state.metrics.errors
+
+        async def send_frame(frame: dict[str, Any]) -> None:
+            out = encode(frame)
+            await send({"type": "websocket.send", key: out if binary else out.decode()})
+
+        rt = Realtime(session, settings.queue_size, settings.fold_max, send_frame)
+        await send_frame(session.info())
+        sender = asyncio.create_task(rt.run())
+        offer = rt.offer
+        try:
+            while not rt.closed:
+                msg = await receive()
+                t_read = now()
+                if msg["type"] != "websocket.receive":
+                    break
+                try:
+                    text = msg.get("text")
+                    obj = loads_json(text) if text is not None else loads_msgpack(msg["bytes"])
+                    if type(obj) is not dict:
+                        raise ProtocolError("expected an object: a sample {\"seq\", \"q\", \"tau\"} or a control")
+                except WrenchError as exc:
+                    errors.labels(reason(exc)).inc()
+                    await offer(ERROR, error_frame(exc), t_read)
+                    continue
+                await offer(SAMPLE if obj.get("type", "sample") == "sample" else CONTROL, obj, t_read)
+                if sender.done():  # the client went away mid-send
+                    break
+        finally:
+            rt.close()
+            try:
+                await asyncio.wait_for(sender, timeout=2.0)
+            except (asyncio.CancelledError, Exception):  # noqa: S110 - whatever the last send raised
+                pass
+        if rt.overflow is not None:
+            errors.labels("slow_consumer").inc()
+            try:
+                await send({"type": "websocket.close", "code": 1008, "reason": _close_reason(rt.overflow)})
+            except Exception:  # noqa: S110 - the client may be gone already
+                pass
 
     async def _run(self, session: StreamSession, receive: Any, send: Any) -> None:
         state = self.state
@@ -108,9 +168,6 @@ class StreamEndpoint:
                 if is_answer:
                     sm.sent(now() - t_recv, period)
 
-        gauge = state.metrics.active_sessions.labels("websocket")
-        state.sessions += 1
-        gauge.inc()
         task = asyncio.create_task(sender())
         close: tuple[int, str] | None = None
         try:
@@ -166,8 +223,6 @@ class StreamEndpoint:
                     await send({"type": "websocket.close", "code": close[0], "reason": close[1]})
                 except Exception:  # the client may be gone already
                     pass
-            state.sessions -= 1
-            gauge.dec()
 
 
 def naive_endpoint(state: Any) -> Any:

@@ -154,7 +154,7 @@ class Payload(_message.Message):
     def __init__(self, load_mass: _Optional[float] = ..., load_com: _Optional[_Iterable[float]] = ..., fap: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class Hello(_message.Message):
-    __slots__ = ("robot", "version", "rate_hz", "channels", "payload", "g", "drift_time_constant_s", "contact")
+    __slots__ = ("robot", "version", "rate_hz", "channels", "payload", "g", "drift_time_constant_s", "contact", "deadline_s")
     ROBOT_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     RATE_HZ_FIELD_NUMBER: _ClassVar[int]
@@ -163,6 +163,7 @@ class Hello(_message.Message):
     G_FIELD_NUMBER: _ClassVar[int]
     DRIFT_TIME_CONSTANT_S_FIELD_NUMBER: _ClassVar[int]
     CONTACT_FIELD_NUMBER: _ClassVar[int]
+    DEADLINE_S_FIELD_NUMBER: _ClassVar[int]
     robot: str
     version: str
     rate_hz: float
@@ -171,7 +172,8 @@ class Hello(_message.Message):
     g: _containers.RepeatedScalarFieldContainer[float]
     drift_time_constant_s: float
     contact: Contact
-    def __init__(self, robot: _Optional[str] = ..., version: _Optional[str] = ..., rate_hz: _Optional[float] = ..., channels: _Optional[_Iterable[str]] = ..., payload: _Optional[_Union[Payload, _Mapping]] = ..., g: _Optional[_Iterable[float]] = ..., drift_time_constant_s: _Optional[float] = ..., contact: _Optional[_Union[Contact, _Mapping]] = ...) -> None: ...
+    deadline_s: float
+    def __init__(self, robot: _Optional[str] = ..., version: _Optional[str] = ..., rate_hz: _Optional[float] = ..., channels: _Optional[_Iterable[str]] = ..., payload: _Optional[_Union[Payload, _Mapping]] = ..., g: _Optional[_Iterable[float]] = ..., drift_time_constant_s: _Optional[float] = ..., contact: _Optional[_Union[Contact, _Mapping]] = ..., deadline_s: _Optional[float] = ...) -> None: ...
 
 class Sample(_message.Message):
     __slots__ = ("seq", "t", "q", "qd", "qdd", "tau", "cur", "g", "load_mass", "load_com", "fap", "ft", "tendon_pos", "tendon_tension")
@@ -240,7 +242,7 @@ class StreamRequest(_message.Message):
     def __init__(self, hello: _Optional[_Union[Hello, _Mapping]] = ..., sample: _Optional[_Union[Sample, _Mapping]] = ..., payload: _Optional[_Union[Payload, _Mapping]] = ..., tare: _Optional[_Union[Tare, _Mapping]] = ..., drift: _Optional[_Union[DriftTracking, _Mapping]] = ..., reset: _Optional[_Union[Reset, _Mapping]] = ...) -> None: ...
 
 class SessionInfo(_message.Message):
-    __slots__ = ("session_id", "robot", "version", "kind", "frame", "dof", "joint_names", "channels", "rate_hz", "queue_size", "slow_consumer", "joint_limit_policy", "contact", "components")
+    __slots__ = ("session_id", "robot", "version", "kind", "frame", "dof", "joint_names", "channels", "rate_hz", "queue_size", "slow_consumer", "joint_limit_policy", "contact", "components", "deadline_s", "batch_window_us")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     ROBOT_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
@@ -255,6 +257,8 @@ class SessionInfo(_message.Message):
     JOINT_LIMIT_POLICY_FIELD_NUMBER: _ClassVar[int]
     CONTACT_FIELD_NUMBER: _ClassVar[int]
     COMPONENTS_FIELD_NUMBER: _ClassVar[int]
+    DEADLINE_S_FIELD_NUMBER: _ClassVar[int]
+    BATCH_WINDOW_US_FIELD_NUMBER: _ClassVar[int]
     session_id: int
     robot: str
     version: str
@@ -269,10 +273,12 @@ class SessionInfo(_message.Message):
     joint_limit_policy: str
     contact: Contact
     components: _containers.RepeatedScalarFieldContainer[str]
-    def __init__(self, session_id: _Optional[int] = ..., robot: _Optional[str] = ..., version: _Optional[str] = ..., kind: _Optional[str] = ..., frame: _Optional[str] = ..., dof: _Optional[int] = ..., joint_names: _Optional[_Iterable[str]] = ..., channels: _Optional[_Iterable[str]] = ..., rate_hz: _Optional[float] = ..., queue_size: _Optional[int] = ..., slow_consumer: _Optional[str] = ..., joint_limit_policy: _Optional[str] = ..., contact: _Optional[_Union[Contact, _Mapping]] = ..., components: _Optional[_Iterable[str]] = ...) -> None: ...
+    deadline_s: float
+    batch_window_us: float
+    def __init__(self, session_id: _Optional[int] = ..., robot: _Optional[str] = ..., version: _Optional[str] = ..., kind: _Optional[str] = ..., frame: _Optional[str] = ..., dof: _Optional[int] = ..., joint_names: _Optional[_Iterable[str]] = ..., channels: _Optional[_Iterable[str]] = ..., rate_hz: _Optional[float] = ..., queue_size: _Optional[int] = ..., slow_consumer: _Optional[str] = ..., joint_limit_policy: _Optional[str] = ..., contact: _Optional[_Union[Contact, _Mapping]] = ..., components: _Optional[_Iterable[str]] = ..., deadline_s: _Optional[float] = ..., batch_window_us: _Optional[float] = ...) -> None: ...
 
 class Answer(_message.Message):
-    __slots__ = ("seq", "t", "wrench", "sigma", "flags", "flag_names", "condition_number", "version", "tared", "drift_tracking", "dropped", "latency_us", "contact", "dynamics_ignored_nm", "out_of_range_channels")
+    __slots__ = ("seq", "t", "wrench", "sigma", "flags", "flag_names", "condition_number", "version", "tared", "drift_tracking", "dropped", "latency_us", "contact", "dynamics_ignored_nm", "out_of_range_channels", "skipped", "age_us", "state_gap")
     SEQ_FIELD_NUMBER: _ClassVar[int]
     T_FIELD_NUMBER: _ClassVar[int]
     WRENCH_FIELD_NUMBER: _ClassVar[int]
@@ -288,6 +294,9 @@ class Answer(_message.Message):
     CONTACT_FIELD_NUMBER: _ClassVar[int]
     DYNAMICS_IGNORED_NM_FIELD_NUMBER: _ClassVar[int]
     OUT_OF_RANGE_CHANNELS_FIELD_NUMBER: _ClassVar[int]
+    SKIPPED_FIELD_NUMBER: _ClassVar[int]
+    AGE_US_FIELD_NUMBER: _ClassVar[int]
+    STATE_GAP_FIELD_NUMBER: _ClassVar[int]
     seq: int
     t: float
     wrench: _containers.RepeatedScalarFieldContainer[float]
@@ -303,7 +312,20 @@ class Answer(_message.Message):
     contact: ContactValues
     dynamics_ignored_nm: float
     out_of_range_channels: _containers.RepeatedScalarFieldContainer[str]
-    def __init__(self, seq: _Optional[int] = ..., t: _Optional[float] = ..., wrench: _Optional[_Iterable[float]] = ..., sigma: _Optional[_Iterable[float]] = ..., flags: _Optional[int] = ..., flag_names: _Optional[_Iterable[str]] = ..., condition_number: _Optional[float] = ..., version: _Optional[str] = ..., tared: _Optional[bool] = ..., drift_tracking: _Optional[bool] = ..., dropped: _Optional[int] = ..., latency_us: _Optional[float] = ..., contact: _Optional[_Union[ContactValues, _Mapping]] = ..., dynamics_ignored_nm: _Optional[float] = ..., out_of_range_channels: _Optional[_Iterable[str]] = ...) -> None: ...
+    skipped: int
+    age_us: float
+    state_gap: int
+    def __init__(self, seq: _Optional[int] = ..., t: _Optional[float] = ..., wrench: _Optional[_Iterable[float]] = ..., sigma: _Optional[_Iterable[float]] = ..., flags: _Optional[int] = ..., flag_names: _Optional[_Iterable[str]] = ..., condition_number: _Optional[float] = ..., version: _Optional[str] = ..., tared: _Optional[bool] = ..., drift_tracking: _Optional[bool] = ..., dropped: _Optional[int] = ..., latency_us: _Optional[float] = ..., contact: _Optional[_Union[ContactValues, _Mapping]] = ..., dynamics_ignored_nm: _Optional[float] = ..., out_of_range_channels: _Optional[_Iterable[str]] = ..., skipped: _Optional[int] = ..., age_us: _Optional[float] = ..., state_gap: _Optional[int] = ...) -> None: ...
+
+class Skipped(_message.Message):
+    __slots__ = ("seq", "count", "age_us")
+    SEQ_FIELD_NUMBER: _ClassVar[int]
+    COUNT_FIELD_NUMBER: _ClassVar[int]
+    AGE_US_FIELD_NUMBER: _ClassVar[int]
+    seq: int
+    count: int
+    age_us: float
+    def __init__(self, seq: _Optional[int] = ..., count: _Optional[int] = ..., age_us: _Optional[float] = ...) -> None: ...
 
 class Ack(_message.Message):
     __slots__ = ("control", "tared", "drift_tracking", "offset")
@@ -330,13 +352,15 @@ class Error(_message.Message):
     def __init__(self, seq: _Optional[int] = ..., has_seq: _Optional[bool] = ..., error: _Optional[str] = ..., detail: _Optional[str] = ...) -> None: ...
 
 class StreamResponse(_message.Message):
-    __slots__ = ("session", "answer", "error", "ack")
+    __slots__ = ("session", "answer", "error", "ack", "skipped")
     SESSION_FIELD_NUMBER: _ClassVar[int]
     ANSWER_FIELD_NUMBER: _ClassVar[int]
     ERROR_FIELD_NUMBER: _ClassVar[int]
     ACK_FIELD_NUMBER: _ClassVar[int]
+    SKIPPED_FIELD_NUMBER: _ClassVar[int]
     session: SessionInfo
     answer: Answer
     error: Error
     ack: Ack
-    def __init__(self, session: _Optional[_Union[SessionInfo, _Mapping]] = ..., answer: _Optional[_Union[Answer, _Mapping]] = ..., error: _Optional[_Union[Error, _Mapping]] = ..., ack: _Optional[_Union[Ack, _Mapping]] = ...) -> None: ...
+    skipped: Skipped
+    def __init__(self, session: _Optional[_Union[SessionInfo, _Mapping]] = ..., answer: _Optional[_Union[Answer, _Mapping]] = ..., error: _Optional[_Union[Error, _Mapping]] = ..., ack: _Optional[_Union[Ack, _Mapping]] = ..., skipped: _Optional[_Union[Skipped, _Mapping]] = ...) -> None: ...

@@ -1,0 +1,260 @@
+"""Latency-bounded streaming: every sample has a deadline, and a session that falls behind answers its newest.
+
+A controller ticking at 1 kHz needs the newest estimate or an honest "none", never one from samples that waited
+seconds in a socket buffer. So a session with a deadline (the hello's `deadline_s`, default two periods of its
+`rate_hz`) runs two tasks:
+
+- a reader that takes every frame off the transport as soon as it arrives, stamps it with the server's clock
+  (`t_read`) and puts it in the session's inbox (controls and bad frames too, in order);
+- a worker that takes the inbox in order and, for each sample, decides before estimating it:
+  * a newer sample is waiting and this one could not be answered by its deadline (`now + cycle > t_read +
+    deadline`, `cycle` the session's recent estimate time): the sample is **skipped**, never estimated;
+  * it is the newest and already past its deadline (the loop was held up): it is **late**; a
+    `{"type": "skipped", "seq", "count", "age_us"}` frame answers it and the ones skipped before it, no estimate;
+  * otherwise it is estimated and answered; the answer's `skipped` counts the samples skipped since the previous
+    answer, `age_us` is the time from `t_read` to the answer being handed to the transport.
+
+  So an estimate starts no later than the sample's deadline, and no answer is sent older than its deadline plus
+  one estimate (the worker hands each answer to the transport itself, right after estimating it: answers never
+  wait in a queue of ours).
+- A stateful model steps through up to `fold_max` of the skipped samples before the newest, in one batched call
+  (its state sees every sample, in order, as if none was skipped); skipped samples beyond that are a gap in its
+  state, counted in the answer's `state_gap`.
+- A slow consumer: while the transport's send blocks, nothing is estimated; the samples that arrive meanwhile
+  are superseded by the newest (skipped, counted), so what the client finally reads is the answer to the newest
+  sample, at most one answer behind. The inbox holds at most `queue_size` samples (older ones are skipped as they
+  come) and `queue_size` controls (more: the session is closed, code 1008).
+
+A session with no deadline (no `rate_hz` and no `deadline_s`, or `deadline_s: 0`) keeps the lossless protocol:
+every sample is estimated in order and the answers wait in a bounded queue (`service.api.outqueue`).
+
+Metrics: `wrench_samples_skipped_total`, `wrench_samples_late_total`, and `wrench_stream_sample_seconds` (the
+answers' age).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections import deque
+from typing import Any
+
+from service.api.errors import reason
+from service.errors import WrenchError
+
+log = logging.getLogger("wrench.api")
+
+SAMPLE, CONTROL, ERROR = 0, 1, 2
+#: Smoothing of the estimate-cycle time the skip rule predicts with (weight of the newest cycle).
+CYCLE_WEIGHT = 0.25
+#: Event-loop turns the worker gives the transport after a long estimate, so that the frames that arrived during
+#: it are read (and stamped) before the next pick: asyncio runs I/O callbacks after the callbacks already ready,
+#: and the reader wakes one turn after its frame is queued.
+DRAIN_TURNS = 3
+
+
+class InboxOverflow(Exception):
+    """More controls waiting than `queue_size`: the client floods the session."""
+
+
+def error_frame(exc: BaseException, seq: Any = None) -> dict[str, Any]:
+    if isinstance(exc, WrenchError):
+        return {"type": "error", "seq": seq, "error": reason(exc), "detail": str(exc)}
+    return {"type": "error", "seq": seq, "error": "internal", "detail": "internal error; the sample was not "
+            "estimated and the session stays open (see the server log)"}
+
+
+class Realtime:
+    """The inbox, the skip rule and the sender of one latency-bounded session (transport-independent).
+
+    `offer` is the reader's side (never blocks on the transport), `run` the sender's task: the only caller of
+    `send`. A sample is estimated by whichever side finds the session idle: the reader itself when nothing waits
+    (its stamp and its deadline check microseconds apart), else the sender between two sends.
+    """
+
+    def __init__(self, session: Any, limit: int, fold_max: int, send: Any):
+        self.session = session
+        self.send = send  # async callable: hands one frame (a dict) to the transport
+        self.deadline: float = session.deadline_s
+        self.limit = limit
+        self.stateful = bool(session.estimator.stateful)
+        self.fold_max = fold_max if self.stateful else 0
+        self.items: deque[tuple[int, Any, float]] = deque()
+        self.outbox: deque[tuple[dict[str, Any], float | None]] = deque()
+        self.n_samples = 0
+        self.n_controls = 0
+        self.busy = False  # a sample or control is being handled, or frames are being sent
+        self.waiter: asyncio.Future[None] | None = None
+        self.closed = False
+        self.overflow: str | None = None
+        self.cycle = 0.0  # recent estimate time, s
+        self.long_cycle = False
+        self.skipped = 0  # samples skipped since the last answer or skipped frame
+        self.fold: deque[dict[str, Any]] = deque(maxlen=max(self.fold_max, 1))
+        self.n_answers = 0
+
+    # --- the reader's side ------------------------------------------------------------------------------------------
+    async def offer(self, kind: int, obj: Any, t_read: float) -> None:
+        """Hand one frame over; when the session is idle, handle it right here (the sender only sends it)."""
+        if self.closed:
+            return
+        if kind == SAMPLE:
+            self.session.metrics.received(t_read)
+        if self.busy or self.items:
+            self.push(kind, obj, t_read)
+            return
+        self.busy = True
+        try:
+            if kind == SAMPLE:
+                await self._sample(obj, t_read, False)
+            elif kind == CONTROL:
+                self._control(obj)
+            else:
+                self.outbox.append((obj, None))
+        finally:
+            self._wake()  # the sender sends the outbox and clears busy
+
+    def push(self, kind: int, obj: Any, t_read: float) -> None:
+        if kind == SAMPLE:
+            if self.n_samples >= self.limit:
+                self._drop_oldest_sample()
+            self.n_samples += 1
+        elif kind == CONTROL:
+            if self.n_controls >= self.limit:
+                self.overflow = f"more than {self.limit} control messages waiting: send fewer controls"
+                self.close()
+                return
+            self.n_controls += 1
+        self.items.append((kind, obj, t_read))
+        self._wake()
+
+    def _drop_oldest_sample(self) -> None:
+        for i, item in enumerate(self.items):
+            if item[0] == SAMPLE:
+                del self.items[i]
+                self.n_samples -= 1
+                self._skip(item[1])
+                return
+
+    def close(self) -> None:
+        self.closed = True
+        self._wake()
+
+    def _wake(self) -> None:
+        w = self.waiter
+        if w is not None and not w.done():
+            w.set_result(None)
+
+    # --- handling ---------------------------------------------------------------------------------------------------
+    def _skip(self, obj: Any) -> None:
+        self.skipped += 1
+        self.session.metrics.n_skipped += 1
+        if self.fold_max:
+            self.fold.append(obj)
+
+    def _control(self, obj: dict[str, Any]) -> None:
+        session = self.session
+        try:
+            frame = session.control(obj)
+        except WrenchError as exc:
+            session.state.metrics.errors.labels(reason(exc)).inc()
+            frame = error_frame(exc)
+        self.fold.clear()  # a payload change: earlier samples were measured under the old one
+        self.outbox.append((frame, None))
+
+    async def _sample(self, obj: dict[str, Any], t_read: float, newer: bool) -> None:
+        """Skip, answer as late, or estimate one sample (`newer`: a newer one waits in the inbox)."""
+        session = self.session
+        now = time.perf_counter
+        deadline = self.deadline
+        t0 = now()
+        if newer and t0 + self.cycle > t_read + deadline:
+            self._skip(obj)  # superseded: a newer sample waits, this one would miss its deadline
+            return
+        seq = obj.get("seq")
+        seq = seq if type(seq) is int else None
+        if t0 > t_read + deadline:  # the newest, and already late: an honest "none"
+            session.metrics.n_late += 1
+            count = self.skipped + 1
+            self.skipped = 0
+            self.fold.clear()
+            self.outbox.append(({"type": "skipped", "seq": seq, "count": count, "age_us": 0.0}, t_read))
+            return
+        folded = 0
+        try:
+            if self.fold:
+                earlier = list(self.fold)
+                self.fold.clear()
+                answer, folded = await session.sample_folded(earlier, obj, t_read)
+            else:
+                answer = await session.sample_async(obj, t_read)
+        except WrenchError as exc:
+            session.state.metrics.errors.labels(reason(exc)).inc()
+            self.outbox.append((error_frame(exc, seq), None))
+            return
+        except Exception:
+            log.exception("streaming sample failed")
+            session.state.metrics.errors.labels("internal").inc()
+            self.outbox.append((error_frame(RuntimeError(), seq), None))
+            return
+        answer["skipped"] = self.skipped
+        if self.stateful:
+            answer["state_gap"] = self.skipped - folded
+        self.skipped = 0
+        answer["wait_us"] = (t0 - t_read) * 1e6
+        self.n_answers += 1
+        self.outbox.append((answer, t_read))
+        cycle = now() - t0
+        self.cycle += CYCLE_WEIGHT * (cycle - self.cycle) if self.n_answers > 1 else cycle
+        self.long_cycle = cycle > deadline / 4
+
+    async def _flush(self) -> None:
+        """Send what waits in the outbox; an answer's age is stamped as it is handed to the transport."""
+        outbox = self.outbox
+        sm = self.session.metrics
+        period = self.session.period
+        now = time.perf_counter
+        while outbox:
+            frame, t_read = outbox.popleft()
+            if t_read is None:
+                await self.send(frame)
+                continue
+            age = now() - t_read
+            frame["age_us"] = age * 1e6
+            await self.send(frame)
+            if frame["type"] == "answer":
+                sm.sent(age, period)
+
+    # --- the sender -------------------------------------------------------------------------------------------------
+    async def run(self) -> None:
+        """The sender's task: sends the frames the reader made, handles what waits, until the reader closes."""
+        items = self.items
+        loop = asyncio.get_running_loop()
+        while True:
+            if self.outbox:
+                await self._flush()
+                continue
+            if items:
+                self.busy = True
+                kind, obj, t_read = items.popleft()
+                if kind == CONTROL:
+                    self.n_controls -= 1
+                    self._control(obj)
+                elif kind == ERROR:
+                    self.outbox.append((obj, None))
+                else:
+                    self.n_samples -= 1
+                    self.long_cycle = False
+                    await self._sample(obj, t_read, self.n_samples > 0)
+                    await self._flush()
+                    # Let the reader take (and stamp) what arrived meanwhile before the next pick.
+                    for _ in range(DRAIN_TURNS if self.long_cycle else 1):
+                        await asyncio.sleep(0)
+                continue
+            if self.closed:
+                return
+            self.busy = False
+            self.waiter = loop.create_future()
+            await self.waiter
+            self.waiter = None

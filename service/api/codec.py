@@ -437,8 +437,8 @@ def estimate_answer(est: WrenchEstimate, flags: np.ndarray, *, robot: str, versi
             del answer["wrench"]
             if spec.model != "joint_torque":
                 answer["sigma"] = None
-        elif contact.sigma is None:
-            answer["sigma"] = None
+        else:
+            answer["sigma"] = pick(contact.sigma)
         for key in rows_c[0]:
             answer[key] = rows_c[0][key] if single else [r[key] for r in rows_c]
     return answer

@@ -137,13 +137,20 @@ class LoadedBundle:
 
 
 def _contact_stage(manifest: Manifest, robot: Any) -> ContactStage | None:
-    from service.estimators.contact import ContactSpec, ContactStage  # Pinocchio: loaded with the estimator
+    from service.estimators.contact import (  # Pinocchio: loaded with the estimator
+        DEFAULT_MAX_NOISE_GAIN,
+        ContactSpec,
+        ContactStage,
+    )
 
     if not hasattr(robot, "model") or getattr(robot, "dof", 0) < 1 or manifest.output_frame not in ("flange", "tool"):
         return None
     c = manifest.contact
     if c is None:
-        return ContactStage(robot)
+        # An undamped PFEM bundle answers the plain least squares; every other kind bounds its near-singular
+        # directions, so its contact stage damps them too (lambda = the weak-direction lever arm, m).
+        plain = manifest.kind == "jacobian" and not float(manifest.settings.get("damping", 0.0))
+        return ContactStage(robot, damping_m=0.0 if plain else 1.0 / DEFAULT_MAX_NOISE_GAIN)
     spec = ContactSpec(model=c.model, point=c.point, offset_m=c.offset_m, axes=c.axes)
     return ContactStage(robot, spec, max_noise_gain=c.max_noise_gain, damping_m=c.damping_m)
 

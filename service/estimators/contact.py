@@ -388,11 +388,19 @@ class ContactSolver:
             J = _local_jacobian(self.model, self.data, q, est.frame)
             tau_ext = np.einsum("nij,ni->nj", J, est.wrench)
         out = self.solve(q, tau_ext)
-        if native and bool(out.observable.all()):
+        if not native:
+            return out
+        # Row by row (a sample answers the same alone or in a batch): where the joints see all six components,
+        # the estimate itself; elsewhere the solve, null where unobservable.
+        full = out.observable.all(axis=1)
+        if full.all():
             return ContactAnswer(out.spec, out.components, np.asarray(est.wrench, dtype=float), out.observable,
                                  out.rank, out.noise_gain, out.weakest, out.weakest_gain, out.near_singular,
                                  out.length_m, est.sigma)
-        return out
+        values = np.where(full[:, None], est.wrench, out.values)
+        sigma = None if est.sigma is None else np.where(full[:, None], est.sigma, np.nan)
+        return ContactAnswer(out.spec, out.components, values, out.observable, out.rank, out.noise_gain,
+                             out.weakest, out.weakest_gain, out.near_singular, out.length_m, sigma)
 
 
 def _local_jacobian(model: pin.Model, data: pin.Data, q: np.ndarray, frame: str) -> np.ndarray:

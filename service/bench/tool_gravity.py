@@ -384,7 +384,7 @@ def run_tool_bench(cfg: ToolBenchConfig, log: Callable[[str], None] = lambda s: 
         gravity_models[f"network {label}"] = lambda d, net=best_nets[label]: net.predict(d.features(rep))
     built_in = {"curve fit (eq. 4)": results["curve_fit"]["test"], "physical": results["physical"]["test"]}
     built_in |= {f"network {label}": nets[label]["best_by_validation"]["test"] for label in LABELS}
-    results["test_sets"] = tool_test_sets(robot, gravity_models, built_in, X_tr, rep, cfg.tests)
+    results["test_sets"] = tool_test_sets(robot, gravity_models, built_in, X_tr, X_te, rep, cfg.tests)
 
     # --- real data -------------------------------------------------------------------------------------------------
     if cfg.real:
@@ -404,7 +404,7 @@ def run_tool_bench(cfg: ToolBenchConfig, log: Callable[[str], None] = lambda s: 
 
 
 def tool_test_sets(robot: Any, models: dict[str, Callable[[Any], np.ndarray]], built_in: dict[str, Any],
-                   X_train: np.ndarray, rep: str, tests: list[Any]) -> dict[str, dict[str, Any]]:
+                   X_train: np.ndarray, X_test: np.ndarray, rep: str, tests: list[Any]) -> dict[str, dict[str, Any]]:
     """Gravity-identification error (reading vs predicted tool gravity) on the user's recordings.
 
     Scored rows: x_phase < 0.5 where the column exists (the identification phase), else the rows whose true
@@ -416,8 +416,12 @@ def tool_test_sets(robot: Any, models: dict[str, Callable[[Any], np.ndarray]], b
     from service.estimators.tool_gravity import feature_names
     from service.learning.train_tool import tool_data
 
-    sets: dict[str, dict[str, Any]] = {"test recording": {k: dict(v) for k, v in built_in.items()}}
     envelope = InputEnvelope(tuple(feature_names(rep)), X_train.min(axis=0), X_train.max(axis=0))
+    mask_te = envelope.mask(X_test)  # the built-in test recording's features X_test, same representation
+    sets: dict[str, dict[str, Any]] = {"test recording": {
+        k: dict(v) | ({"out_of_range": float(mask_te.any(axis=1).mean()),
+                       "out_of_range_channels": channels_out(mask_te, envelope.channels)}
+                      if k.startswith("network") else {}) for k, v in built_in.items()}}
     for t in tests:
         rec = t.recording
         data = tool_data(robot, rec)

@@ -135,6 +135,67 @@ def test_static_bench_scores_the_recording_beside_the_built_in_set(q3_outside, t
 
 @pytest.mark.slow
 def test_static_bench_command_with_test(sim_recording, tmp_path):
-    res = runner.invoke(app, ["bench", "static", "--quick", "--out-dir", str(tmp_path), "--test", str(sim_recording)])
+    import json
+
+    out = tmp_path / "static.json"
+    res = runner.invoke(app, ["bench", "static", "--quick", "--out-dir", str(tmp_path), "--json", str(out),
+                              "--test", str(sim_recording)])
     assert res.exit_code == 0, res.output
-    assert "my-iiwa7.parquet" in res.output
+    assert "test sets" in res.output  # the table beside the built-in set is printed
+    sets = json.loads(out.read_text())["test_sets"]
+    assert list(sets) == ["unlevelled-base", "my-iiwa7.parquet"]
+    assert set(sets["my-iiwa7.parquet"]["estimators"]) == {"PFEM", "DLS", "NN_sim", "NN_retrain"}
+
+
+@pytest.mark.slow
+def test_continuum_real_tdcr_trial_as_test_recording_gets_that_fold_numbers(tmp_path):
+    """A held-out trial given as --test scores what the leave-one-trial-out fold scores, and names its channels."""
+    from service.bench.continuum import ContinuumBenchConfig, check_test_recording, run_real
+    from service.datasets import continuum_tdcr as tdcr
+    from service.recordings import Recording, save_recording
+
+    if not tdcr.available():
+        pytest.skip("../shared/data/continuum_tdcr absent")
+    trial = tdcr.trials()[0]  # no-payload: wire lengths and camera angles 5-7 leave the other trials' range
+    rec = Recording.from_arrays(robot="tdcr-bigyuun", t=trial.t, q=trial.joint_angle, tendon_pos=trial.wire_length,
+                                tendon_tension=trial.loadcell,
+                                extra={"x_ft_fx": trial.force[:, 0], "x_ft_fy": trial.force[:, 1]},
+                                validate_robot=False)
+    path = save_recording(rec, tmp_path / "trial0.parquet")
+    tests = load_test_recordings([path], bench="continuum", validate_robot=False)
+    check_test_recording(tests[0].recording, path, real=True)
+    res = run_real(ContinuumBenchConfig(quick=True, out_dir=tmp_path, tests=tests), folds=[0])
+    assert res is not None
+    user = res["test_sets"]["trial0.parquet"]
+    for kind in ("linear", "mlp", "mlp+angles"):
+        assert user[kind]["r2"] == pytest.approx(res["per_trial"][kind][trial.name]["r2"])
+    assert user["mlp+angles"]["out_of_range"] > 0.1
+    assert user["mlp+angles"]["out_of_range_channels"].split()[0] in ("q_5", "q_6", "q_7")
+
+
+def test_tool_bench_scores_the_identification_rows_with_the_networks_envelope(tmp_path):
+    """tool_test_sets: the rows without contact (x_phase < 0.5), the reading vs the model, the envelope share."""
+    from service.bench.tool_gravity import tool_test_sets
+    from service.learning.train_tool import tool_data
+    from service.robots import get_robot
+
+    path = tmp_path / "tool.parquet"
+    res = runner.invoke(app, ["sim", "tool-gravity", "--robot", "lwr4", "--n", "2", "--seed", "5", "--out", str(path)])
+    assert res.exit_code == 0, res.output
+    tests = load_test_recordings([path], bench="tool", robots=("lwr4",), needs=("ft",))
+    robot = get_robot("lwr4")
+    data = tool_data(robot, tests[0].recording)
+    ident = data.subset(np.flatnonzero(data.phase < 0.5))
+    X = ident.features("6d")
+    X_train = X[: len(X) // 2]  # an envelope from the first half: part of the second half leaves it
+    zero = {"physical": lambda d: np.zeros((len(d), 6)), "network A": lambda d: np.zeros((len(d), 6))}
+    built_in = {"physical": {"force_rmse_sum": 1.0}, "network A": {"force_rmse_sum": 2.0}}
+    sets = tool_test_sets(robot, zero, built_in, X_train, X_train, "6d", tests)
+    assert sets["test recording"]["network A"]["out_of_range"] == 0.0  # its own training rows: inside
+    user = sets["tool.parquet"]
+    assert user["physical"]["samples"] == len(ident)
+    expected = np.sqrt(np.mean(ident.ft[:, :3] ** 2, axis=0)).sum()  # a zero model: the reading's RMS
+    assert user["physical"]["force_rmse_sum"] == pytest.approx(expected)
+    outside = np.any((X < X_train.min(axis=0)) | (X > X_train.max(axis=0)), axis=1).mean()
+    assert 0 < outside < 1 and user["network A"]["out_of_range"] == pytest.approx(outside)
+    assert "out_of_range" not in user["physical"]

@@ -3,8 +3,8 @@
 Kinds:
 - `pfem`: Jacobian-transpose pseudo-inverse on the nominal gravity model of the description, F = pinv(J^T)(-tau_delta)
   at the flange, flange axes (service/estimators/jacobian.py); nothing is fitted.
-- `dls`: the same with damped least squares (lambda = `damping`, default 0.05); the contact model's near-singular
-  directions are damped with the same lambda in metres.
+- `dls`: the same with damped least squares (lambda = `damping`, default 0.05); its contact stage damps the
+  near-singular directions (service/bundles/load.py).
 - `identified`: the rigid-body + Coulomb + viscous + offset model of service/estimators/identified.py, fitted by
   least squares on the free-motion rows of a recording (qdd by the runtime's backward difference of qd), served as
   a `residual` bundle: tau_ext = tau_model(q, qd, qdd) - tau_measured, F = J^-T tau_ext
@@ -120,20 +120,22 @@ def load_for_robot(path: Path, robot: Robot) -> Recording:
     return rec
 
 
-def default_contact(robot: Robot, given: dict[str, Any] | None, damping_m: float = 0.0) -> dict[str, Any] | None:
-    """The manifest's default contact: `given` (model, point, offset_m, axes) over the robot's default.
+def default_contact(robot: Robot, given: dict[str, Any] | None, damped: bool) -> dict[str, Any] | None:
+    """The manifest's default contact: `given` (model, point, offset_m, axes) over the robot's default, or None.
 
-    `damping_m` (m) damps the contact solve's near-singular directions (service.estimators.contact). The spec is
-    built against the robot here, so a link that does not exist is refused before anything is written. None
-    when nothing is given and nothing is damped (the robot's default then applies at run time).
+    None leaves the rule of `load._contact_stage` (the robot's default; near-singular directions damped unless
+    the bundle is an undamped PFEM). A given spec follows the same rule: `damped` sets damping_m to the
+    weak-direction lever arm 1 / DEFAULT_MAX_NOISE_GAIN (m). The spec is built against the robot here, so a link
+    that does not exist is refused before anything is written.
     """
-    from service.estimators.contact import ContactSolver, ContactSpec
+    from service.estimators.contact import DEFAULT_MAX_NOISE_GAIN, ContactSolver, ContactSpec
 
-    if not given and damping_m == 0.0:
+    if not given:
         return None
-    spec = ContactSpec.parse(given or None, ContactSpec.default_for(robot))
+    damping_m = 1.0 / DEFAULT_MAX_NOISE_GAIN if damped else 0.0
+    spec = ContactSpec.parse(given, ContactSpec.default_for(robot))
     ContactSolver(robot, spec, damping_m=damping_m)
-    return spec.to_dict() | {"damping_m": float(damping_m)}
+    return spec.to_dict() | {"damping_m": damping_m}
 
 
 def create_bundle(robot_path: str | Path, kind: str, registry: str | Path, *, version: str | None = None,
@@ -142,9 +144,7 @@ def create_bundle(robot_path: str | Path, kind: str, registry: str | Path, *, ve
                   command: str = "wrench bundle create") -> Created:
     """Write a self-contained bundle for the robot described at `robot_path` (URDF + sidecar, or a DH YAML).
 
-    `contact` (model, point, offset_m, axes) sets the bundle's default contact model. A `dls` bundle damps the
-    flange wrench's solve with lambda = `damping` and, with the same number in metres, the contact solve's
-    near-singular directions.
+    `contact` (model, point, offset_m, axes) sets the bundle's default contact model (`default_contact`).
     """
     from service.bundles.embedded import embedded_sources
     from service.bundles.manifest import sha256_file
@@ -171,7 +171,7 @@ def create_bundle(robot_path: str | Path, kind: str, registry: str | Path, *, ve
         lam = 0.0 if kind == "pfem" else (DEFAULT_DLS_DAMPING if damping is None else float(damping))
         label = "PFEM (Jacobian-transpose pseudo-inverse)" if kind == "pfem" else f"DLS (lambda {lam:g})"
         fields = dict(kind="jacobian", gravity={"kind": "nominal"}, settings={"damping": lam},
-                      valid_ranges=q_range, contact=default_contact(robot, contact, lam))
+                      valid_ranges=q_range, contact=default_contact(robot, contact, damped=lam > 0))
         notes = f"{label} on the nominal gravity model of the robot description"
         summary = label
     else:
@@ -189,7 +189,7 @@ def create_bundle(robot_path: str | Path, kind: str, registry: str | Path, *, ve
         tau_model = model.predict(rec.q[rows], rec.qd[rows], qdd, rec.gravity[rows])
         rms = np.sqrt(np.mean((tau_model - measured_torque(robot, rec)[rows]) ** 2, axis=0))
         fields = dict(kind="residual", settings=settings, valid_ranges=q_range,
-                      contact=default_contact(robot, contact),
+                      contact=default_contact(robot, contact, damped=True),
                       benchmarks={"fit": {"free_motion_samples": n_fit, "torque_rms_residual": [
                           float(f"{v:.4g}") for v in rms], "units": list(robot.torque_units)}})
         notes = (f"identified rigid-body + Coulomb + viscous + offset model, least squares on {n_fit} free-motion "

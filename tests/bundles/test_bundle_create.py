@@ -162,11 +162,16 @@ def test_the_default_contact_model_is_set_at_creation(tmp_path):
     bundle = load_bundle(root / "user_arm3" / "pfem-1")
     assert bundle.manifest.contact.model == "force" and bundle.manifest.contact.damping_m == 0.0
     assert bundle.contact.default == ContactSpec(model="force", point="tool", offset_m=(0.0, 0.0, 0.05), axes="world")
-    dls = create_bundle(DATA / "arm3.urdf", "dls", root, damping=0.02)
-    manifest = load_bundle(dls.path).manifest
-    assert manifest.settings["damping"] == 0.02 and manifest.contact.damping_m == 0.02
+    # a damped kind damps its contact stage's near-singular directions, with or without a given contact model
+    given = create_bundle(DATA / "arm3.urdf", "dls", root, damping=0.02, contact={"model": "joint_torque"})
+    loaded = load_bundle(given.path)
+    assert loaded.manifest.settings["damping"] == 0.02 and loaded.manifest.contact.model == "joint_torque"
+    plain_dls = load_bundle(create_bundle(DATA / "arm3.urdf", "dls", root).path)
+    assert plain_dls.manifest.contact is None
+    assert loaded.contact.damping_m == plain_dls.contact.damping_m > 0
     plain = load_bundle(create_bundle(DATA / "arm3.urdf", "pfem", root).path)
     assert plain.manifest.contact is None and plain.contact.default == ContactSpec.default_for(plain.robot)
+    assert plain.contact.damping_m == 0.0
 
 
 def test_a_contact_point_the_robot_lacks_is_refused_before_writing(tmp_path):

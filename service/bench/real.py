@@ -18,6 +18,8 @@ observable and comes back null. Beside it, on the same rows:
 - a fitted friction/offset model on the project's external torque: per joint r = c_v qd + c_c tanh(qd / 0.05
   rad/s) + b, fitted on the first half of the log (by time) against the ATI's J^T F, scored on the second half.
 Scores (N): RMSE, bias, slope of estimate on truth, correlation, on the vertical (z) and horizontal (x) axes.
+The user's own recordings of the leg (`--test REC`: q, tau and the ATI force as the wrench) go through the same
+bundle and contact model; their rows (named by the file) sit in the same table, scored against their own wrench.
 """
 
 from __future__ import annotations
@@ -73,8 +75,12 @@ def friction_offset_features(qd: np.ndarray) -> np.ndarray:
     return np.stack([qd, np.tanh(qd / FRICTION_VELOCITY), np.ones_like(qd)], axis=2)
 
 
-def run_hopper(data_dir: Path, out_dir: Path, progress: Any = None) -> dict[str, Any]:
-    """Every row of the bench on the hopper log; writes the recording, bundle and plot under out_dir."""
+def run_hopper(data_dir: Path, out_dir: Path, progress: Any = None, tests: Any = ()) -> dict[str, Any]:
+    """Every row of the bench on the hopper log; writes the recording, bundle and plot under out_dir.
+
+    `tests`: the user's recordings of the leg (`user_tests.TestRecording`, read and checked by the command),
+    scored through the same bundle and contact model against their wrench (rows named by the file).
+    """
     from service.bench import hopper_reference as ref
     from service.bundles.create import create_bundle
     from service.bundles.load import load_bundle
@@ -151,6 +157,18 @@ def run_hopper(data_dir: Path, out_dir: Path, progress: Any = None) -> dict[str,
             rows.append(Row(name, label, s["z"], s["x"]))
     s = ref.score(fitted, raw.ati_force_n, second)
     rows.append(Row("project + friction/offset", "2nd half", s["z"], s["x"]))
+    for t in tests:  # the user's recordings of the leg: the same bundle and contact model
+        from service.recordings import load_recording
+
+        try:
+            user = load_recording(t.path, robot=robot)  # the leg's description: refused if the file names another
+        except WrenchError as err:
+            raise RealBenchError(f"--test {t.path}: {err}") from None
+        u_inputs = JointInputs.from_recording(user, robot)
+        u_force = bundle.contact.answer(bundle.estimate(u_inputs), u_inputs.q).values
+        u_truth = _rotate_to_world(Physics(robot).frame_pose(user.q, "flange")[:, :3, :3], user.wrench[:, :3])
+        s = ref.score(u_force, u_truth)
+        rows.append(Row("project (force, tool, base)", t.label, s["z"], s["x"]))
     whole = {r.method: r for r in rows if r.rows == "all"}
     project_z = whole["project (force, tool, base)"].z.rmse
     ref_z = whole["(a) forces-only, Pinocchio"].z.rmse

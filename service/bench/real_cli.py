@@ -22,25 +22,31 @@ def register(app: typer.Typer) -> None:
                                                                          "../shared/data/hopper_teststand)")] = None,
         out_dir: Annotated[Path, typer.Option(help="recording, bundle and plot go here")] = Path("runs/bench-real"),
         record: Annotated[bool, typer.Option("--record", help="write the section of benchmarks/RESULTS.md")] = False,
+        test: Annotated[list[Path] | None, typer.Option("--test", help="your own recording of the leg (q, tau, the "
+                                                                       "ATI force as the wrench), scored beside the "
+                                                                       "log; repeatable")] = None,
     ) -> None:
         """The force at a real robot's contact through the project's own path, against its force sensor."""
         from rich.console import Console
         from rich.markdown import Markdown
 
         from service.bench.real import TARGET_RMSE_Z_N, TARGET_WITHIN, default_data_dir, run_hopper
+        from service.bench.user_tests import cli_test_recordings
         from service.errors import WrenchError
 
         console = Console()
         if dataset not in DATASETS:
             console.print(f"[red]error:[/red] unknown dataset {dataset!r}; known: {', '.join(DATASETS)}")
             raise typer.Exit(code=2)
+        # The leg's description is built by the run; here: readable, 2 joints, torques and the true force.
+        tests = cli_test_recordings(test, bench="real", dof=2, needs=("tau", "wrench"), validate_robot=False)
         folder = data_dir or default_data_dir()
         if not folder.is_dir():
             console.print(f"[red]error:[/red] {folder} is not a folder: pass --data-dir with the hopper_teststand "
                           "files")
             raise typer.Exit(code=2)
         try:
-            res = run_hopper(folder, out_dir, progress=lambda s: console.print(f"[dim]{s}[/dim]"))
+            res = run_hopper(folder, out_dir, progress=lambda s: console.print(f"[dim]{s}[/dim]"), tests=tests)
         except WrenchError as exc:
             console.print(f"[red]error:[/red] {exc}")
             raise typer.Exit(code=2) from None

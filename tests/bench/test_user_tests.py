@@ -68,9 +68,10 @@ def test_load_names_the_problem(sim_recording, tmp_path):
     assert [t.label for t in two] == ["my-iiwa7.parquet", "my-iiwa7.parquet (2)"]
 
 
-@pytest.mark.parametrize("bench", ["static", "heavy", "psm", "continuum", "tool"])
+@pytest.mark.parametrize("bench", ["static", "heavy", "psm", "continuum", "tool", "real", "inverse-dynamics"])
 def test_every_bench_refuses_a_missing_file_with_exit_2(bench, tmp_path):
-    res = runner.invoke(app, ["bench", bench, "--quick", "--test", str(tmp_path / "absent.parquet")])
+    first = {"real": ["--dataset", "hopper"], "inverse-dynamics": ["--dataset", "barrett"]}.get(bench, ["--quick"])
+    res = runner.invoke(app, ["bench", bench, *first, "--test", str(tmp_path / "absent.parquet")])
     assert res.exit_code == 2
     assert "--test" in res.output and "no such file" in res.output
 
@@ -199,3 +200,19 @@ def test_tool_bench_scores_the_identification_rows_with_the_networks_envelope(tm
     outside = np.any((X < X_train.min(axis=0)) | (X > X_train.max(axis=0)), axis=1).mean()
     assert 0 < outside < 1 and user["network A"]["out_of_range"] == pytest.approx(outside)
     assert "out_of_range" not in user["physical"]
+
+
+def test_real_bench_scores_a_recording_of_the_leg_like_its_own_log(tmp_path):
+    """The bench's own imported log given back as --test: its row equals the project's row on the whole log."""
+    from service.bench.real import default_data_dir, run_hopper
+
+    if not default_data_dir().is_dir():
+        pytest.skip("../shared/data/hopper_teststand absent")
+    first = run_hopper(default_data_dir(), tmp_path / "a")
+    tests = load_test_recordings([first["recording"]], bench="real", dof=2, needs=("tau", "wrench"),
+                                 validate_robot=False)
+    again = run_hopper(default_data_dir(), tmp_path / "b", tests=tests)
+    rows = {(r.method, r.rows): r for r in again["rows"]}
+    user = rows[("project (force, tool, base)", "hopper.parquet")]
+    whole = rows[("project (force, tool, base)", "all")]
+    assert user.z.rmse == pytest.approx(whole.z.rmse, rel=1e-9) and user.x.rmse == pytest.approx(whole.x.rmse)

@@ -23,6 +23,25 @@ class ErrorBody(BaseModel):
     detail: str = Field(description="what was wrong and what to check")
 
 
+class ContactModel(_Wire):
+    """Which contact the joint torques are explained by, and the axes of the answer (docs/contact.md)."""
+
+    model: Literal["wrench", "force", "force_on_link", "joint_torque"] | None = Field(
+        None, description="wrench (6-D), force (3-D point force), force_on_link, joint_torque")
+    point: str | None = Field(None, description="flange or tool (wrench, force), a link name (force_on_link)")
+    offset_m: Vector | None = Field(None, description="contact point in the point frame, m")
+    axes: Literal["flange", "tool", "base", "world"] | None = Field(None, description="axes of the components")
+
+
+class Observability(BaseModel):
+    rank: int = Field(description="independent combinations of the unknowns the joint torques determine")
+    unknowns: int
+    noise_gain: list[float | None] = Field(description="per component: error per N·m of torque noise (N per N·m)")
+    weakest_direction: Vector = Field(description="answered direction with the largest gain (moments / L)")
+    weakest_noise_gain: float | None = Field(None, description="its gain, N per N·m")
+    unobservable: dict[str, str] = Field(description="component -> why it has no value")
+
+
 class EstimateRequest(_Wire):
     """One sample (joint vectors [n]) or a batch ([N, n]); names follow the recording format."""
 
@@ -47,10 +66,21 @@ class EstimateRequest(_Wire):
         None, description="tendon tensions [K] or [N, K], N (continuum robots)")
     t: float | list[float] | None = Field(None, description="sample time, s (stateful estimators)")
     version: str | None = Field(None, description="model version; default: the robot's active version")
+    # A plain object here (not ContactModel): this schema is inlined into the OpenAPI request body without $defs.
+    contact: str | dict[str, Any] | None = Field(
+        None, description="contact model (docs/contact.md): a model name (wrench, force, force_on_link, "
+                          "joint_torque) or an object with model, point, offset_m (m), axes (flange, tool, base, "
+                          "world); default: the bundle's")
 
 
 class EstimateResponse(BaseModel):
-    """Arrays carry a batch axis only when the request was a batch."""
+    """Arrays carry a batch axis only when the request was a batch.
+
+    The contact answer is also under a field named by its quantity and axes (wrench_flange, force_world,
+    tau_ext ...): the same values as `wrench` for a wrench model.
+    """
+
+    model_config = ConfigDict(extra="allow")
 
     robot: str
     version: str
@@ -58,7 +88,15 @@ class EstimateResponse(BaseModel):
     frame: str = Field(description="frame of the wrench: its origin and axes (flange, tool, ...)")
     n_samples: int
     axes: list[str] = Field(description="order of the 6 wrench components: f_x..m_z (N, N·m)")
-    wrench: Vector | list[Vector] = Field(description="external wrench on the robot, N and N·m")
+    wrench: list[float | None] | list[list[float | None]] | None = Field(
+        None, description="external wrench on the robot, N and N·m (wrench contact models; null where unobservable)")
+    contact: ContactModel | None = Field(None, description="the contact model answered")
+    components: list[str] | None = Field(None, description="component names of the contact answer, in order")
+    observability: Observability | list[Observability] | None = None
+    dynamics_ignored_nm: float | list[float] | None = Field(
+        None, description="static models on a moving robot: |M qdd + C qd| they treat as contact, N·m")
+    out_of_range_channels: list[str] | list[list[str]] | None = Field(
+        None, description="input channels outside the model's training envelope")
     sigma: Vector | list[Vector] | None = Field(None, description="half-width of the calibrated 90 % interval per "
                                                                   "axis; null when the bundle has none")
     condition_number: float | None | list[float | None] = Field(
@@ -140,6 +178,9 @@ class Hello(_Wire):
     g: Vector | None = None
     framing: Literal["json", "msgpack"] = "json"
     drift_time_constant_s: float | None = None
+    contact: str | ContactModel | None = None
+    derive: bool | list[Literal["qd", "qdd"]] | None = Field(
+        None, description="derive qd/qdd causally from q (needs rate_hz; warming_up while the filter settles)")
 
 
 class Sample(_Wire):

@@ -136,7 +136,8 @@ def channels_out(mask: np.ndarray | None, names: Sequence[str], top: int = 3) ->
         return ""
     share = mask.mean(axis=0)
     order = np.argsort(-share)[:top]
-    return ", ".join(f"{names[i]} {100 * share[i]:.0f}%" for i in order if share[i] > 0)
+    return ", ".join(f"{names[i]} {100 * share[i]:.0f}%" if share[i] >= 0.005 else f"{names[i]} <1%"
+                     for i in order if share[i] > 0)
 
 
 def wrench_mae_entry(out: Any, truth: np.ndarray) -> dict[str, Any]:

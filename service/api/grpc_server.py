@@ -30,10 +30,11 @@ from service.api.codec import (
     parse_request,
     request_contact,
 )
-from service.api.errors import ProtocolError, TooManySessions, reason
+from service.api.errors import HelloTimeout, ProtocolError, reason
 from service.api.outqueue import OutQueue, SlowConsumer
 from service.api.proto import wrench_pb2 as pb
 from service.api.proto import wrench_pb2_grpc as pb_grpc
+from service.api.realtime import CONTROL, ERROR, SAMPLE, Realtime, error_frame
 from service.api.routes import contact_batch, estimate_batch
 from service.api.session import StreamSession
 from service.errors import JointCountMismatch, ShapeError, WrenchError
@@ -42,7 +43,8 @@ log = logging.getLogger("wrench.api")
 
 STATUS = {
     400: grpc.StatusCode.INVALID_ARGUMENT, 401: grpc.StatusCode.UNAUTHENTICATED,
-    403: grpc.StatusCode.PERMISSION_DENIED, 404: grpc.StatusCode.NOT_FOUND, 409: grpc.StatusCode.ALREADY_EXISTS,
+    403: grpc.StatusCode.PERMISSION_DENIED, 404: grpc.StatusCode.NOT_FOUND, 408: grpc.StatusCode.DEADLINE_EXCEEDED,
+    409: grpc.StatusCode.ALREADY_EXISTS, 429: grpc.StatusCode.RESOURCE_EXHAUSTED,
     413: grpc.StatusCode.RESOURCE_EXHAUSTED, 422: grpc.StatusCode.INVALID_ARGUMENT,
     503: grpc.StatusCode.UNAVAILABLE,
 }
@@ -143,17 +145,22 @@ class WrenchServicer(pb_grpc.WrenchServicer):
         return resp
 
     async def Stream(self, request_iterator: AsyncIterator[pb.StreamRequest],
-                     context: grpc.aio.ServicerContext) -> AsyncIterator[pb.StreamResponse]:
+                     context: grpc.aio.ServicerContext) -> None:
         state = self.state
         settings = state.settings
         it = request_iterator.__aiter__()
+        ticket = None
+        session = None
         try:
-            first = await it.__anext__()
-        except StopAsyncIteration:
-            return
-        try:
-            if state.sessions >= settings.max_sessions:
-                raise TooManySessions(settings.max_sessions)
+            # Counted from the call's start: a stream still waiting for its hello holds a place.
+            ticket = state.admit("grpc", _peer_host(context.peer()))
+            try:
+                first = await asyncio.wait_for(it.__anext__(), settings.hello_timeout_s)
+            except StopAsyncIteration:
+                return
+            except TimeoutError:
+                state.metrics.admission_refused.labels("grpc", "hello_timeout").inc()
+                raise HelloTimeout(settings.hello_timeout_s) from None
             if first.WhichOneof("msg") != "hello":
                 raise ProtocolError("the first message of a stream must be a hello")
             h = first.hello
@@ -170,6 +177,8 @@ class WrenchServicer(pb_grpc.WrenchServicer):
                 hello["payload"] = _payload(h.payload)
             if h.HasField("contact"):
                 hello["contact"] = _contact(h.contact)
+            if h.HasField("deadline_s"):
+                hello["deadline_s"] = h.deadline_s
             session = StreamSession(state, h.robot, hello, "grpc")
         except WrenchError as exc:
             state.metrics.errors.labels(reason(exc)).inc()
@@ -180,24 +189,77 @@ class WrenchServicer(pb_grpc.WrenchServicer):
             state.metrics.errors.labels("internal").inc()
             await context.abort(grpc.StatusCode.INTERNAL, "internal error; it is logged on the server")
             return
-        try:
-            async for out in self._serve(session, it, context):
-                yield out
         finally:
+            if session is None and ticket is not None:
+                ticket.release()
+        gauge = state.metrics.active_sessions.labels("grpc")
+        gauge.inc()
+        overflow: list[str] = []
+        try:
+            await context.write(self._info(session))
+            if session.deadline_s is None:
+                async for out in self._serve(session, it, overflow):
+                    await context.write(out)
+            else:
+                await self._serve_realtime(session, it, context, overflow)
+        finally:
+            gauge.dec()
+            ticket.release()
             session.close()
+        if overflow:
+            await context.abort(grpc.StatusCode.RESOURCE_EXHAUSTED, overflow[0])
 
-    async def _serve(self, session: StreamSession, it: AsyncIterator[pb.StreamRequest],
-                     context: grpc.aio.ServicerContext) -> AsyncIterator[pb.StreamResponse]:
-        state = self.state
-        settings = state.settings
+    @staticmethod
+    def _info(session: StreamSession) -> pb.StreamResponse:
         info = session.info()
-        yield pb.StreamResponse(session=pb.SessionInfo(
+        return pb.StreamResponse(session=pb.SessionInfo(
             session_id=info["session_id"], robot=info["robot"], version=info["version"], kind=info["kind"],
             frame=info["frame"], dof=info["dof"], joint_names=info["joint_names"], channels=info["channels"],
             rate_hz=info["rate_hz"] or 0.0, queue_size=info["queue_size"], slow_consumer=info["slow_consumer"],
             joint_limit_policy=info["joint_limit_policy"],
             contact=_contact_pb(session.contact_spec) if session.contact_spec is not None else None,
-            components=info.get("components", [])))
+            components=info.get("components", []), deadline_s=info["deadline_s"] or 0.0,
+            batch_window_us=info["batch_window_us"]))
+
+    async def _serve_realtime(self, session: StreamSession, it: AsyncIterator[pb.StreamRequest],
+                              context: grpc.aio.ServicerContext, overflow: list[str]) -> None:
+        """A stream with a deadline (service.api.realtime): this task reads eagerly, a sender task writes."""
+        settings = self.state.settings
+        now = time.perf_counter
+
+        async def send(frame: dict[str, Any]) -> None:
+            await context.write(_frame_pb(session, frame))
+
+        rt = Realtime(session, settings.queue_size, settings.fold_max, send)
+        sender = asyncio.create_task(rt.run())
+        try:
+            async for req in it:
+                t_read = now()
+                which = req.WhichOneof("msg")
+                if which == "sample":
+                    await rt.offer(SAMPLE, _sample_dict(session, req.sample), t_read)
+                elif which in ("payload", "tare", "drift", "reset"):
+                    await rt.offer(CONTROL, _control_dict(req, which), t_read)
+                else:
+                    exc = ProtocolError(f"unexpected message {which!r} in a running stream (one hello per stream)")
+                    await rt.offer(ERROR, error_frame(exc), t_read)
+                if rt.closed or sender.done():
+                    break
+        finally:
+            rt.close()
+            try:
+                await asyncio.wait_for(sender, timeout=2.0)
+            except (asyncio.CancelledError, Exception):  # noqa: S110 - whatever the last write raised
+                pass
+        if rt.overflow is not None:
+            self.state.metrics.errors.labels("slow_consumer").inc()
+            overflow.append(rt.overflow)
+
+    async def _serve(self, session: StreamSession, it: AsyncIterator[pb.StreamRequest],
+                     overflow: list[str]) -> AsyncIterator[pb.StreamResponse]:
+        """A stream without a deadline: every sample answered in order through the bounded OutQueue."""
+        settings = self.state.settings
+        state = self.state
         sm = session.metrics
         period = session.period
         now = time.perf_counter
@@ -207,7 +269,6 @@ class WrenchServicer(pb_grpc.WrenchServicer):
             sm.dropped()
 
         queue = OutQueue(settings.queue_size, settings.slow_consumer == "drop-oldest", dropped)
-        overflow: list[str] = []
 
         async def reader() -> None:
             try:
@@ -223,9 +284,6 @@ class WrenchServicer(pb_grpc.WrenchServicer):
             finally:
                 queue.close()
 
-        gauge = state.metrics.active_sessions.labels("grpc")
-        state.sessions += 1
-        gauge.inc()
         task = asyncio.create_task(reader())
         try:
             while True:
@@ -239,10 +297,6 @@ class WrenchServicer(pb_grpc.WrenchServicer):
                     sm.sent(now() - item[1], period)
         finally:
             task.cancel()
-            state.sessions -= 1
-            gauge.dec()
-        if overflow:
-            await context.abort(grpc.StatusCode.RESOURCE_EXHAUSTED, overflow[0])
 
     @staticmethod
     async def _handle(session: StreamSession, req: pb.StreamRequest, t_recv: float) -> tuple[pb.StreamResponse, bool]:
@@ -252,59 +306,13 @@ class WrenchServicer(pb_grpc.WrenchServicer):
             if which == "sample":
                 s = req.sample
                 seq = s.seq
-                d: dict[str, Any] = {"seq": s.seq}
-                if s.HasField("t"):
-                    d["t"] = s.t
-                for ch in session.channels:
-                    if ch == "load_mass":
-                        if s.HasField("load_mass"):
-                            d[ch] = s.load_mass
-                    else:
-                        v = getattr(s, ch)
-                        if len(v):
-                            d[ch] = list(v)
+                d = _sample_dict(session, s)
                 session.metrics.received(t_recv)
                 a = await session.sample_async(d, t_recv)
-                nan = math.nan
-                ans = pb.Answer(seq=s.seq, flags=session.last_flags, flag_names=a["flags"],
-                                version=a["version"], tared=a["tared"], drift_tracking=a["drift_tracking"],
-                                dropped=a["dropped"], latency_us=a["latency_us"])
-                if "wrench" in a:
-                    ans.wrench.extend(nan if v is None else v for v in a["wrench"])
-                if session.contact_spec is not None:
-                    obs = a["observability"]
-                    cv = ans.contact
-                    cv.values.extend(nan if v is None else v for v in a[session.contact_spec.field_name])
-                    cv.observable.extend(v is not None for v in a[session.contact_spec.field_name])
-                    cv.rank = obs["rank"]
-                    cv.noise_gain.extend(nan if v is None else v for v in obs["noise_gain"])
-                    cv.weakest_direction.extend(obs["weakest_direction"])
-                    cv.weakest_noise_gain = nan if obs["weakest_noise_gain"] is None else obs["weakest_noise_gain"]
-                    cv.unobservable.update(obs["unobservable"])
-                if a.get("dynamics_ignored_nm") is not None:
-                    ans.dynamics_ignored_nm = a["dynamics_ignored_nm"]
-                if a.get("out_of_range_channels"):
-                    ans.out_of_range_channels.extend(a["out_of_range_channels"])
-                if a["sigma"] is not None:
-                    ans.sigma.extend(a["sigma"])
-                if a["t"] is not None:
-                    ans.t = a["t"]
-                if a["condition_number"] is not None:
-                    ans.condition_number = a["condition_number"]
-                return pb.StreamResponse(answer=ans), True
-            if which == "payload":
-                ack = session.control({"type": "payload", **_payload(req.payload)})
-            elif which == "tare":
-                ack = session.control({"type": "tare", "clear": req.tare.clear})
-            elif which == "drift":
-                msg: dict[str, Any] = {"type": "drift", "on": req.drift.on}
-                if req.drift.time_constant_s:
-                    msg["time_constant_s"] = req.drift.time_constant_s
-                ack = session.control(msg)
-            elif which == "reset":
-                ack = session.control({"type": "reset"})
-            else:
+                return pb.StreamResponse(answer=_answer_pb(session, a)), True
+            if which not in ("payload", "tare", "drift", "reset"):
                 raise ProtocolError(f"unexpected message {which!r} in a running stream (one hello per stream)")
+            ack = session.control(_control_dict(req, which))
             return pb.StreamResponse(ack=pb.Ack(control=ack["control"], tared=ack["tared"],
                                                 drift_tracking=ack["drift_tracking"], offset=ack["offset"])), False
         except WrenchError as exc:
@@ -317,6 +325,97 @@ class WrenchServicer(pb_grpc.WrenchServicer):
             err = pb.Error(seq=seq or 0, has_seq=seq is not None, error="internal",
                            detail="internal error; the sample was not estimated and the stream stays open")
             return pb.StreamResponse(error=err), False
+
+
+def _peer_host(peer: str) -> str:
+    """The client's address of a gRPC peer string (ipv4:1.2.3.4:5678, ipv6:[::1]:5678, unix:...), port dropped."""
+    kind, _, rest = peer.partition(":")
+    if kind == "ipv6" and rest.startswith("["):
+        return rest[1:rest.find("]")]
+    if kind == "ipv4":
+        return rest.rpartition(":")[0] or rest
+    return peer or "unknown"
+
+
+def _sample_dict(session: StreamSession, s: pb.Sample) -> dict[str, Any]:
+    """A Sample message as the wire object StreamSession.prepare checks (only the session's channels)."""
+    d: dict[str, Any] = {"seq": s.seq}
+    if s.HasField("t"):
+        d["t"] = s.t
+    for ch in session.channels:
+        if ch == "load_mass":
+            if s.HasField("load_mass"):
+                d[ch] = s.load_mass
+        else:
+            v = getattr(s, ch)
+            if len(v):
+                d[ch] = list(v)
+    return d
+
+
+def _control_dict(req: pb.StreamRequest, which: str) -> dict[str, Any]:
+    if which == "payload":
+        return {"type": "payload", **_payload(req.payload)}
+    if which == "tare":
+        return {"type": "tare", "clear": req.tare.clear}
+    if which == "drift":
+        msg: dict[str, Any] = {"type": "drift", "on": req.drift.on}
+        if req.drift.time_constant_s:
+            msg["time_constant_s"] = req.drift.time_constant_s
+        return msg
+    return {"type": "reset"}
+
+
+def _frame_pb(session: StreamSession, frame: dict[str, Any]) -> pb.StreamResponse:
+    """A realtime frame (answer, skipped, ack, error) as its StreamResponse."""
+    kind = frame["type"]
+    if kind == "answer":
+        return pb.StreamResponse(answer=_answer_pb(session, frame))
+    if kind == "skipped":
+        return pb.StreamResponse(skipped=pb.Skipped(seq=frame["seq"] or 0, count=frame["count"],
+                                                    age_us=frame["age_us"]))
+    if kind == "ack":
+        return pb.StreamResponse(ack=pb.Ack(control=frame["control"], tared=frame["tared"],
+                                            drift_tracking=frame["drift_tracking"], offset=frame["offset"]))
+    seq = frame.get("seq")
+    return pb.StreamResponse(error=pb.Error(seq=seq or 0, has_seq=seq is not None, error=frame["error"],
+                                            detail=frame["detail"]))
+
+
+def _answer_pb(session: StreamSession, a: dict[str, Any]) -> pb.Answer:
+    """An answer dict (StreamSession.finish) as its Answer message."""
+    nan = math.nan
+    ans = pb.Answer(seq=a["seq"] or 0, flags=session.last_flags, flag_names=a["flags"],
+                    version=a["version"], tared=a["tared"], drift_tracking=a["drift_tracking"],
+                    dropped=a["dropped"], latency_us=a["latency_us"])
+    if "wrench" in a:
+        ans.wrench.extend(nan if v is None else v for v in a["wrench"])
+    if session.contact_spec is not None:
+        obs = a["observability"]
+        cv = ans.contact
+        cv.values.extend(nan if v is None else v for v in a[session.contact_spec.field_name])
+        cv.observable.extend(v is not None for v in a[session.contact_spec.field_name])
+        cv.rank = obs["rank"]
+        cv.noise_gain.extend(nan if v is None else v for v in obs["noise_gain"])
+        cv.weakest_direction.extend(obs["weakest_direction"])
+        cv.weakest_noise_gain = nan if obs["weakest_noise_gain"] is None else obs["weakest_noise_gain"]
+        cv.unobservable.update(obs["unobservable"])
+    if a.get("dynamics_ignored_nm") is not None:
+        ans.dynamics_ignored_nm = a["dynamics_ignored_nm"]
+    if a.get("out_of_range_channels"):
+        ans.out_of_range_channels.extend(a["out_of_range_channels"])
+    if a["sigma"] is not None:
+        ans.sigma.extend(a["sigma"])
+    if a["t"] is not None:
+        ans.t = a["t"]
+    if a["condition_number"] is not None:
+        ans.condition_number = a["condition_number"]
+    if "skipped" in a:
+        ans.skipped = a["skipped"]
+        ans.state_gap = a.get("state_gap", 0)
+    if "age_us" in a:
+        ans.age_us = a["age_us"]
+    return ans
 
 
 def _contact(c: pb.Contact) -> dict[str, Any]:

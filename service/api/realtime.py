@@ -48,10 +48,12 @@ log = logging.getLogger("wrench.api")
 SAMPLE, CONTROL, ERROR = 0, 1, 2
 #: Smoothing of the estimate-cycle time the skip rule predicts with (weight of the newest cycle).
 CYCLE_WEIGHT = 0.25
-#: Event-loop turns the worker gives the transport after a long estimate, so that the frames that arrived during
-#: it are read (and stamped) before the next pick: asyncio runs I/O callbacks after the callbacks already ready,
-#: and the reader wakes one turn after its frame is queued.
+#: After a long estimate the sender yields to the loop until this many turns in a row brought no new frame (at
+#: most DRAIN_MAX_TURNS), so that the frames that arrived during it are read and stamped before the next pick:
+#: asyncio runs I/O callbacks after the callbacks already ready, the reader wakes a turn after its frame is
+#: queued, and some transports take a turn or two per frame.
 DRAIN_TURNS = 3
+DRAIN_MAX_TURNS = 256
 
 
 class InboxOverflow(Exception):
@@ -93,6 +95,7 @@ class Realtime:
         self.skipped = 0  # samples skipped since the last answer or skipped frame
         self.fold: deque[dict[str, Any]] = deque(maxlen=max(self.fold_max, 1))
         self.n_answers = 0
+        self.n_pushed = 0
 
     # --- the reader's side ------------------------------------------------------------------------------------------
     async def offer(self, kind: int, obj: Any, t_read: float) -> None:
@@ -127,6 +130,7 @@ class Realtime:
                 return
             self.n_controls += 1
         self.items.append((kind, obj, t_read))
+        self.n_pushed += 1
         self._wake()
 
     def _drop_oldest_sample(self) -> None:
@@ -226,6 +230,20 @@ class Realtime:
             if frame["type"] == "answer":
                 sm.sent(age, period)
 
+    async def _drain(self) -> None:
+        """Let the reader take (and stamp) what arrived during a long estimate before the next pick."""
+        if not self.long_cycle:
+            await asyncio.sleep(0)
+            return
+        self.long_cycle = False
+        quiet = 0
+        for _ in range(DRAIN_MAX_TURNS):
+            n = self.n_pushed
+            await asyncio.sleep(0)
+            quiet = quiet + 1 if self.n_pushed == n else 0
+            if quiet >= DRAIN_TURNS or self.closed:
+                return
+
     # --- the sender -------------------------------------------------------------------------------------------------
     async def run(self) -> None:
         """The sender's task: sends the frames the reader made, handles what waits, until the reader closes."""
@@ -234,6 +252,7 @@ class Realtime:
         while True:
             if self.outbox:
                 await self._flush()
+                await self._drain()
                 continue
             if items:
                 self.busy = True
@@ -248,9 +267,7 @@ class Realtime:
                     self.long_cycle = False
                     await self._sample(obj, t_read, self.n_samples > 0)
                     await self._flush()
-                    # Let the reader take (and stamp) what arrived meanwhile before the next pick.
-                    for _ in range(DRAIN_TURNS if self.long_cycle else 1):
-                        await asyncio.sleep(0)
+                    await self._drain()
                 continue
             if self.closed:
                 return

@@ -116,6 +116,64 @@ async def contact_batch(bundle: Any, est: WrenchEstimate, q: np.ndarray, spec: C
     return await asyncio.to_thread(stage.answer, est, q, spec)
 
 
+def _n_rows(obj: Any) -> int:
+    """Samples in a decoded request (the length of q, or of the first batched channel); 1 for one sample."""
+    if not isinstance(obj, dict):
+        return 1
+    for name in ("q", "tendon_pos", "tau", "cur"):
+        v = obj.get(name)
+        if isinstance(v, list) and v and isinstance(v[0], list):
+            return len(v)
+    return 1
+
+
+def _estimate_now(state: Any, robot: str, bundle: Any, estimator_bundle: Any, obj: Any, binary_out: bool,
+                  t0: float) -> tuple[bytes, str]:
+    """The encoded answer of a decoded request (estimated on `estimator_bundle`) and its media type."""
+    settings = state.settings
+    metrics = state.metrics
+    kind = bundle.manifest.kind
+    parsed = parse_request(obj, state.limits(bundle.robot), settings.joint_limit_policy, settings.max_batch,
+                           channel_spec(bundle))
+    spec = request_contact(bundle, obj.get("contact"))
+    t1 = time.perf_counter()
+    inputs = parsed.inputs
+    est = estimate_locked(estimator_bundle, inputs)  # a stateful model: the batch is one fresh session
+    contact = None if spec is None else estimator_bundle.contact.answer(est, inputs.q, spec)
+    t2 = time.perf_counter()
+    flags = est.flags | parsed.limit_flags
+    if state.active_version(robot) != bundle.version:
+        flags = flags | FLAG_STALE_MODEL
+    answer = estimate_answer(est, flags, robot=robot, version=bundle.version, kind=kind, single=parsed.single,
+                             weak_ratio=WEAK_DIRECTION_RATIO, contact=contact)
+    if binary_out:
+        out, media = dumps_msgpack(_builtin(answer)), MSGPACK
+    else:
+        out, media = dumps_json(answer), JSON
+    t3 = time.perf_counter()
+    stages = getattr(estimator_bundle.estimator, "last_stage_seconds", None)
+    if stages:
+        for stage, seconds in stages.items():
+            if stage in STAGES:
+                metrics.stage_seconds.labels(stage, robot, kind).observe(seconds)
+    metrics.stage_seconds.labels("parse", robot, kind).observe(t1 - t0)
+    metrics.stage_seconds.labels("estimate", robot, kind).observe(t2 - t1)
+    metrics.stage_seconds.labels("serialise", robot, kind).observe(t3 - t2)
+    metrics.request_seconds.labels(robot, kind).observe(t3 - t0)
+    metrics.estimates.labels(robot, kind, "http").inc(est.n_samples)
+    return out, media
+
+
+def _estimate_large(state: Any, robot: str, body: bytes, ctype: str, binary_out: bool,
+                    t0: float) -> tuple[bytes, str]:
+    """`_estimate_now` for a large body, in a worker thread: decode, look up, estimate on the batch copy."""
+    obj = loads_msgpack(body) if "msgpack" in ctype else loads_json(body)
+    del body
+    version = obj.get("version") if isinstance(obj, dict) else None
+    bundle = state.bundle(robot, version if isinstance(version, str) else None)
+    return _estimate_now(state, robot, bundle, state.batch_copy(bundle), obj, binary_out, t0)
+
+
 def _version_entry(info: Any) -> dict[str, Any]:
     d = dataclasses.asdict(info) if dataclasses.is_dataclass(info) else dict(vars(info))  # type: ignore[arg-type]
     created = d.get("created")
@@ -141,6 +199,7 @@ def build_router(state: Any) -> APIRouter:
     r = APIRouter()
     settings = state.settings
     metrics = state.metrics
+    batch_slots = asyncio.Semaphore(settings.batch_workers)
 
     def check_token(credentials: HTTPAuthorizationCredentials | None) -> str:
         """Refuse a write before its body is read (the registry checks the token again)."""
@@ -201,42 +260,24 @@ def build_router(state: Any) -> APIRouter:
     async def wrench(robot: str, request: Request) -> Response:
         """Contact wrench for one sample or a batch (JSON, or MessagePack with Content-Type application/msgpack)."""
         t0 = time.perf_counter()
-        body = await read_body(request, settings.max_body_bytes)
+        body = await read_body(request, settings.max_body_bytes)  # 413 from Content-Length, before any read
         ctype = request.headers.get("content-type", "")
-        obj = loads_msgpack(body) if "msgpack" in ctype else loads_json(body)
-        version = obj.get("version") if isinstance(obj, dict) else None
-        bundle = state.bundle(robot, version if isinstance(version, str) else None)
-        kind = bundle.manifest.kind
-        parsed = parse_request(obj, state.limits(bundle.robot), settings.joint_limit_policy, settings.max_batch,
-                               channel_spec(bundle))
-        spec = request_contact(bundle, obj.get("contact"))
-        t1 = time.perf_counter()
-        est = await estimate_batch(bundle, parsed.inputs, settings.batch_chunk)
-        contact = None
-        if spec is not None:
-            contact = await contact_batch(bundle, est, parsed.inputs.q, spec, settings.batch_chunk)
-        t2 = time.perf_counter()
-        flags = est.flags | parsed.limit_flags
-        if state.active_version(robot) != bundle.version:
-            flags = flags | FLAG_STALE_MODEL
-        answer = estimate_answer(est, flags, robot=robot, version=bundle.version, kind=kind, single=parsed.single,
-                                 weak_ratio=WEAK_DIRECTION_RATIO, contact=contact)
-        if "msgpack" in request.headers.get("accept", ""):
-            response = Response(dumps_msgpack(_builtin(answer)), media_type=MSGPACK)
-        else:
-            response = Response(dumps_json(answer), media_type=JSON)
-        t3 = time.perf_counter()
-        stages = getattr(bundle.estimator, "last_stage_seconds", None)
-        if stages:
-            for stage, seconds in stages.items():
-                if stage in STAGES:
-                    metrics.stage_seconds.labels(stage, robot, kind).observe(seconds)
-        metrics.stage_seconds.labels("parse", robot, kind).observe(t1 - t0)
-        metrics.stage_seconds.labels("estimate", robot, kind).observe(t2 - t1)
-        metrics.stage_seconds.labels("serialise", robot, kind).observe(t3 - t2)
-        metrics.request_seconds.labels(robot, kind).observe(t3 - t0)
-        metrics.estimates.labels(robot, kind, "http").inc(est.n_samples)
-        return response
+        binary_out = "msgpack" in request.headers.get("accept", "")
+        if len(body) <= settings.large_body_bytes:
+            obj = loads_msgpack(body) if "msgpack" in ctype else loads_json(body)
+            version = obj.get("version") if isinstance(obj, dict) else None
+            version = version if isinstance(version, str) else None
+            bundle = state.loaded_bundle(robot, version)
+            if bundle is None:  # a load or a version lookup takes the registry's lock: off the loop
+                bundle = await asyncio.to_thread(state.bundle, robot, version)
+            if _n_rows(obj) <= settings.large_batch_samples:
+                out, media = _estimate_now(state, robot, bundle, bundle, obj, binary_out, t0)
+                return Response(out, media_type=media)
+        # A large request: parse, estimate and encode in a worker thread, on the bundle's own batch copy of the
+        # estimator (estimators are not thread-safe; the streams keep theirs); batch_workers at a time (memory).
+        async with batch_slots:
+            out, media = await asyncio.to_thread(_estimate_large, state, robot, body, ctype, binary_out, t0)
+        return Response(out, media_type=media)
 
     # --- registry writes -------------------------------------------------------------------------------------------
     write_lock = asyncio.Lock()

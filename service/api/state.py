@@ -7,6 +7,7 @@ loop), so no estimator needs a lock; registry writes and reloads run in a worker
 from __future__ import annotations
 
 import logging
+import threading
 import weakref
 from typing import Any
 
@@ -53,6 +54,8 @@ class ServiceState:
         self.generation = 0
         self.sessions = 0  # streaming connections admitted and not yet closed (handshakes included)
         self._per_client: dict[str, int] = {}
+        self._copies: dict[int, tuple[Any, Any]] = {}
+        self._copy_lock = threading.Lock()
         self.ready: dict[str, dict[str, Any]] = {}
         self._robots: list[str] | None = None
         self._limits: weakref.WeakKeyDictionary[Robot, RobotLimits] = weakref.WeakKeyDictionary()
@@ -79,6 +82,30 @@ class ServiceState:
             self._seen.add(key)
             self.metrics.bundle_loads.labels(robot).inc()
         return b
+
+    def loaded_bundle(self, robot: str, version: str | None = None) -> Any:
+        """The bundle `bundle()` returns when it is already loaded (never takes the registry's lock), else None.
+
+        On None the caller looks the bundle up in a worker thread; an unknown robot raises here (no lock).
+        """
+        snap = getattr(self.registry, "_snapshot", None)
+        if snap is None or robot not in self.robots():
+            return self.bundle(robot, version)
+        entry = snap.active.get(robot) if version is None else snap.loaded.get((robot, version))
+        return None if entry is None else self.bundle(robot, version)
+
+    def batch_copy(self, bundle: Any) -> Any:
+        """A second, private load of `bundle` for large requests in a worker thread (from any thread).
+
+        Estimators are not thread-safe; the streams on the event loop keep the original. Loaded once per bundle.
+        """
+        with self._copy_lock:
+            copy = self._copies.get(id(bundle))
+            if copy is None or copy[0] is not bundle:
+                from service.bundles.load import load_bundle
+
+                copy = self._copies[id(bundle)] = (bundle, load_bundle(bundle.path, bundle.robot))
+            return copy[1]
 
     def active_version(self, robot: str) -> str | None:
         if robot not in self._active:

@@ -37,6 +37,7 @@ import numpy as np
 from service.bench.user_tests import TestRecordingError, flagged_fraction, markdown_test_sets, out_of_range_channels
 from service.estimators.base import FLAG_OUT_OF_RANGE, JointInputs
 from service.estimators.sequence import SequenceEstimator
+from service.estimators.uncertainty import ConformalIntervals
 from service.learning.seq_nets import (
     MAX_ABS_DIFF,
     RECURRENT,
@@ -152,10 +153,11 @@ class Trained:
     info: dict[str, Any]
 
     def estimator(self, robot: Any = CONTINUUM_ROBOT, inputs: Sequence[tuple[str, int]] = SEED004_INPUTS,
-                  outputs: Sequence[str] = ("f_x", "f_y")) -> SequenceEstimator:
+                  outputs: Sequence[str] = ("f_x", "f_y"), intervals: Any = None) -> SequenceEstimator:
         return SequenceEstimator(robot, self.onnx, window=self.config.window, low=self.scaling.x.low,
                                  high=self.scaling.x.high, out_mean=self.scaling.y.mean,
-                                 out_std=self.scaling.y.std, inputs=inputs, outputs=outputs, name=self.name)
+                                 out_std=self.scaling.y.std, inputs=inputs, outputs=outputs, name=self.name,
+                                 intervals=intervals)
 
 
 def _key(payload: dict[str, Any]) -> str:
@@ -535,12 +537,17 @@ def run_continuum_bench(bc: ContinuumBenchConfig) -> dict[str, Any]:
     table: dict[str, Any] = {}
     preds_test: dict[str, np.ndarray] = {}
     test_sets: dict[str, dict[str, Any]] = {"test recording": {}}
+    calibrated: dict[str, SequenceEstimator] = {}  # with intervals from the validation recording
+    val_in, val_rows = sim_inputs(val_rec), np.arange(plan.window - 1, val_rec.n_samples)
     for label, tr in models.items():
         est = tr.estimator()
         p_hold, _ = stream(est, hold_in)
-        p_test, flags = stream(est, test_in)
-        test_sets["test recording"][label] = force_metrics(p_test[scored], test.y[scored]) | {
-            "out_of_range": flagged_fraction(flags[scored], FLAG_OUT_OF_RANGE), "out_of_range_channels": ""}
+        p_val, _ = stream(est, val_in)
+        err_val = p_val[val_rows] - np.asarray(val_rec.wrench)[val_rows, :2]
+        calibrated[label] = tr.estimator(intervals=ConformalIntervals.calibrate(err_val, np.ones_like(err_val)))
+        out_test = calibrated[label].estimate(test_in)
+        p_test, flags = out_test.wrench[:, est.out_cols], out_test.flags
+        test_sets["test recording"][label] = scored_set_entry(out_test, est.out_cols, test.y, scored)
         preds_test[label] = p_test
         bc.log(f"{label}: timing {plan.timing_samples} streaming predictions")
         table[label] = {
@@ -571,13 +578,8 @@ def run_continuum_bench(bc: ContinuumBenchConfig) -> dict[str, Any]:
         rec = t.recording
         y_t = np.asarray(rec.wrench)[:, :2]
         rows_t = np.arange(min(plan.window - 1, rec.n_samples - 1), rec.n_samples)
-        test_sets[t.label] = {}
-        for label, tr in models.items():
-            est = tr.estimator()
-            out = est.estimate(sim_inputs(rec))
-            test_sets[t.label][label] = force_metrics(out.wrench[rows_t][:, est.out_cols], y_t[rows_t]) | {
-                "out_of_range": flagged_fraction(out.flags[rows_t], FLAG_OUT_OF_RANGE),
-                "out_of_range_channels": out_of_range_channels(out)}
+        test_sets[t.label] = {label: scored_set_entry(est.estimate(sim_inputs(rec)), est.out_cols, y_t, rows_t)
+                              for label, est in calibrated.items()}
 
     # --- reversals of the loading path ----------------------------------------------------------------------------
     near = reversal_mask(test.x[:, 2:6])
@@ -783,6 +785,23 @@ def is_twin_recording(rec: Any) -> bool:
     return rec.robot == CONTINUUM_ROBOT.id
 
 
+def scored_set_entry(out: Any, out_cols: np.ndarray, y: np.ndarray, rows: np.ndarray) -> dict[str, Any]:
+    """Table 1's metrics of an estimate on `rows`, with the share outside the envelope and the channels out.
+
+    Also the coverage of its intervals (min over f_x, f_y) inside and outside the envelope, where it has them.
+    """
+    pred = out.wrench[:, out_cols]
+    entry = force_metrics(pred[rows], y[rows]) | {
+        "out_of_range": flagged_fraction(out.flags[rows], FLAG_OUT_OF_RANGE),
+        "out_of_range_channels": out_of_range_channels(out)}
+    if out.sigma is not None:
+        inside = np.abs(pred[rows] - y[rows]) <= out.sigma[rows][:, out_cols]
+        outside = (out.flags[rows] & FLAG_OUT_OF_RANGE) > 0
+        for key, m in (("coverage_inside", ~outside), ("coverage_outside", outside)):
+            entry[key] = float(inside[m].mean(axis=0).min()) if m.any() else None
+    return entry
+
+
 def tdcr_channels(rec: Any) -> dict[str, np.ndarray]:
     """A real-TDCR recording's feature channels as the real-data models read them (wire lengths, load cells, angles)."""
     return {"tendon_pos": np.asarray(rec.tendon_pos), "tendon_tension": np.asarray(rec.tendon_tension),
@@ -818,6 +837,11 @@ def check_test_recording(rec: Any, path: Any, real: bool) -> None:
                                        f"of the continuum twin ('continuum') or the real TDCR ({TDCR_ID!r})")
     if not real:
         raise TestRecordingError(path, "is a real-TDCR recording: drop --no-real, the real-data models score it")
+    from service.datasets import continuum_tdcr as tdcr
+
+    if not tdcr.available():
+        raise TestRecordingError(path, "is a real-TDCR recording, and the trials its models train on are not found "
+                                       f"under {tdcr.root()} (set WRENCH_DATA_DIR to the shared data directory)")
     if rec.n_tendons < 2 or rec.dof != 8:
         raise TestRecordingError(path, f"has {rec.n_tendons} tendons and {rec.dof} joints; the real TDCR's models "
                                        "read 2 wire lengths, 2 load cells and the 8 camera segment angles (q)")
@@ -831,13 +855,18 @@ def user_sets_markdown(title: str, sets: dict[str, dict[str, Any]], real: bool) 
     for set_name, models in sets.items():
         for k, m in models.items():
             share = m.get("out_of_range")
+            def cover(key: str, m: dict[str, Any] = m) -> str:
+                return "" if m.get(key) is None else f"{m[key]:.2f}"
+
             cells = ([f"{m['rmse_fraction_of_range'][0]:.3f}", f"{m['rmse_fraction_of_range'][1]:.3f}",
                       f"{m['r2'][0]:.2f}", f"{m['r2'][1]:.2f}"] if real else
-                     [_f(m["rmse"]["f_x"]), _f(m["rmse"]["f_y"]), _f(m["rmse"]["|F|"])])
+                     [_f(m["rmse"]["f_x"]), _f(m["rmse"]["f_y"]), _f(m["rmse"]["|F|"]), cover("coverage_inside"),
+                      cover("coverage_outside")])
             rows.append([set_name, label_of(k) if real else k, *cells,
                          "" if share is None else f"{100 * share:.0f}%", m.get("out_of_range_channels", "")])
     cols = (["test set", "estimator", "fx RMSE / range", "fy RMSE / range", "R² fx", "R² fy"] if real else
-            ["test set", "estimator", "F_x RMSE N", "F_y RMSE N", "abs F RMSE N"])
+            ["test set", "estimator", "F_x RMSE N", "F_y RMSE N", "abs F RMSE N", "90% cover in",
+             "90% cover out"])
     return markdown_test_sets(title, [*cols, "out of range", "channels out"], rows)
 
 
@@ -1097,8 +1126,10 @@ def render_markdown(res: dict[str, Any]) -> str:
                      f"{med[0]:.2f}, {med[1]:.2f} |")
     if len(res.get("test_sets", {})) > 1:
         L += ["", user_sets_markdown("**Test sets (twin)** — Table 1's networks on the separate test recording and "
-                                     "on your recordings (--test), scored once the window is full; share of "
-                                     "samples outside the training envelope", res["test_sets"], real=False)]
+                                     "on your recordings (--test), scored once the window is full; coverage "
+                                     "(min over f_x, f_y) of the 90 % intervals calibrated on the validation "
+                                     "recording, inside and outside the training envelope (widened there); "
+                                     "share of samples outside", res["test_sets"], real=False)]
     if real and len(real.get("test_sets", {})) > 1:
         L += ["", user_sets_markdown("**Test sets (real TDCR)** — the pooled leave-one-trial-out predictions and "
                                      "your recordings (--test) scored by every fold's networks, pooled over the "

@@ -18,8 +18,11 @@ Warm-up: until a session has seen n samples the missing past is filled with its 
 start of every recording the same way); those estimates are finite, answered, and flagged FLAG_WARMING_UP.
 Features outside the training range (the bundle's min-max normaliser: each feature's min/max in training) widened
 by `range_margin` of its span on each side raise FLAG_OUT_OF_RANGE, and `WrenchEstimate.out_of_range` names them
-per sample (channels as `feature_names`: tendon_pos_1, tendon_tension_2, q_4 ...; `envelope.InputEnvelope`). These
-estimates carry no calibrated sigma, so there is no interval to widen.
+per sample (channels as `feature_names`: tendon_pos_1, tendon_tension_2, q_4 ...; `envelope.InputEnvelope`).
+Intervals (optional, `intervals`): a constant half-width per output, the split-conformal 90 % quantile of |error| on
+held-out data (`ConformalIntervals` calibrated with rho = 1: no pose-dependent scale here); sigma [N, 6] carries it on
+the output axes (0 on the axes the model does not estimate, whose wrench is 0 too) and widens it outside the
+envelope by `envelope.widen_sigma`. Without intervals, sigma is None.
 Output: wrench [N, 6] with the bundle's outputs (f_x, f_y) filled in and the rest 0, frame "tip".
 
 Runtime only: numpy and onnxruntime, never torch.
@@ -48,8 +51,9 @@ from service.estimators.base import (
     MissingInput,
     WrenchEstimate,
 )
-from service.estimators.envelope import InputEnvelope
+from service.estimators.envelope import InputEnvelope, widen_sigma
 from service.estimators.onnx import make_session
+from service.estimators.uncertainty import ConformalIntervals
 
 #: Seed 004's 6 features as (input channel, column) pairs.
 SEED004_INPUTS: tuple[tuple[str, int], ...] = (("tendon_pos", 0), ("tendon_pos", 2), ("tendon_tension", 0),
@@ -147,7 +151,8 @@ class SequenceEstimator(Estimator):
                  out_mean: Sequence[float] | np.ndarray, out_std: Sequence[float] | np.ndarray,
                  inputs: Sequence[tuple[str, int]] = SEED004_INPUTS, outputs: Sequence[str] = ("f_x", "f_y"),
                  range_margin: float = RANGE_MARGIN, frame: str = "tip", name: str = "sequence",
-                 input_name: str | None = None, output_name: str | None = None):
+                 input_name: str | None = None, output_name: str | None = None,
+                 intervals: ConformalIntervals | None = None):
         """`low`/`high`: the min-max normaliser (feature -> [-1, 1]); y = y_net * out_std + out_mean (N)."""
         super().__init__(robot)
         self.name = name
@@ -179,6 +184,14 @@ class SequenceEstimator(Estimator):
         self._scale = 2.0 / (self.high - self.low)
         #: The training envelope of the features (the normaliser's min/max, range_margin of the span each side).
         self.envelope = InputEnvelope(tuple(self.feature_names()), self.low, self.high, self.range_margin)
+        self.intervals = intervals
+        self._half_width = None  # [6]: the calibrated half-width on the output axes, 0 elsewhere
+        if intervals is not None:
+            if len(intervals.scale) != len(self.outputs):
+                raise SequenceBundleError(f"intervals give {len(intervals.scale)} half-widths for "
+                                          f"{len(self.outputs)} outputs")
+            self._half_width = np.zeros(6)
+            self._half_width[self.out_cols] = intervals.half_width(np.asarray(intervals.rho_ref))
         self.onnx_path = Path(session) if isinstance(session, str | Path) else None
         self.session_ort = session if isinstance(session, ort.InferenceSession) else make_session(session)
         self.input_name = input_name or self.session_ort.get_inputs()[0].name
@@ -238,6 +251,7 @@ class SequenceEstimator(Estimator):
     def describe(self) -> dict[str, Any]:
         return super().describe() | {"name": self.name, "window": self.window, "features": self.feature_names(),
                                      "outputs": self.outputs, "frame": self.frame,
+                                     "intervals": self.intervals is not None,
                                      "warm_up": "window padded with the session's first sample, FLAG_WARMING_UP"}
 
 
@@ -277,7 +291,14 @@ class SequenceSession(EstimatorSession):
         wrench = np.zeros((n, 6))
         wrench[:, est.out_cols] = yn * est.out_std + est.out_mean
         flags |= np.where(out_of_range.any(axis=1), FLAG_OUT_OF_RANGE, 0)
-        return WrenchEstimate(wrench=wrench, frame=est.frame, flags=flags, out_of_range=out_of_range,
+        sigma = None
+        if est._half_width is not None:
+            sigma = np.broadcast_to(est._half_width, (n, 6))
+            if out_of_range.any():
+                sigma = widen_sigma(sigma, est.envelope.distance(raw))
+            else:
+                sigma = sigma.copy()
+        return WrenchEstimate(wrench=wrench, frame=est.frame, sigma=sigma, flags=flags, out_of_range=out_of_range,
                               input_channels=est.envelope.channels)
 
 
@@ -287,7 +308,8 @@ def from_manifest(robot: Any, manifest: Any, bundle_dir: Any) -> SequenceEstimat
     Networks: one, role `wrench`, input [batch, W, F] scaled windows, output [batch, n_out] scaled forces.
     normaliser: minmax over the F features (low, high); output_scale: y = y_net * std + mean. settings: `window`
     (W), `inputs` ([[channel, column], ...], default seed 004's six), `outputs` (default [f_x, f_y]), optional
-    `range_margin`. output_frame: the frame the force is in (seed 004: the tip).
+    `range_margin`. output_frame: the frame the force is in (seed 004: the tip). intervals (optional): conformal,
+    one scale per output (the constant half-width, N) and rho_ref 1 per output.
     """
     st = manifest.settings
     nets = [n for n in manifest.networks if n.role == "wrench"]
@@ -308,4 +330,6 @@ def from_manifest(robot: Any, manifest: Any, bundle_dir: Any) -> SequenceEstimat
         out_mean=manifest.output_scale.mean, out_std=manifest.output_scale.std,
         inputs=[(str(c), int(k)) for c, k in inputs], outputs=list(st.get("outputs", ["f_x", "f_y"])),
         range_margin=float(st.get("range_margin", RANGE_MARGIN)), frame=manifest.output_frame, name=manifest.name,
-        input_name=net.input_name, output_name=net.output_name)
+        input_name=net.input_name, output_name=net.output_name,
+        intervals=(ConformalIntervals.from_dict(manifest.intervals.model_dump()) if manifest.intervals is not None
+                   else None))

@@ -59,7 +59,7 @@ def test_envelope_refuses_inverted_bounds():
         InputEnvelope(("a", "b"), np.array([0.0, 1.0]), np.array([1.0, 0.0]))
 
 
-# --- static-dnn (iiwa7, calibrated intervals) ---------------------------------------------------------------------------
+# --- static-dnn (iiwa7, calibrated intervals) -------------------------------------------------------------------------
 
 def _static_inputs(est, q: np.ndarray) -> JointInputs:  # type: ignore[no-untyped-def]
     """Inputs at poses q whose measured torque is the gravity model's: tau_delta = 0 (inside its envelope)."""
@@ -168,3 +168,34 @@ def test_tool_gravity_names_the_saturated_sensor_axis():
     _flag_is_or_of_mask(out)
     assert "ft_m_y" in _named(out)[1] and "ft_m_y" not in _named(out)[0]
     assert [c for c in _named(out)[1] if c.startswith("ft_")] == ["ft_m_y"]
+
+
+def test_sequence_intervals_are_constant_inside_and_widen_monotonically_outside():
+    from service.estimators.sequence import SequenceEstimator
+    from service.estimators.uncertainty import ConformalIntervals
+
+    base = _bundle("continuum", "sequence-2")
+    intervals = ConformalIntervals(0.9, (0.05, 0.07), (1.0, 1.0))  # constant half-widths of f_x, f_y (N)
+    est = SequenceEstimator(base.robot, base.session_ort, window=base.window, low=base.low, high=base.high,
+                            out_mean=base.out_mean, out_std=base.out_std, inputs=base.inputs, outputs=base.outputs,
+                            intervals=intervals)
+    env = est.envelope
+    mid = 0.5 * (env.low + env.high)
+    beyond = np.array([0.0, 0.0, 0.1, 0.3, 1.0])  # tendon_tension_3 this many spans beyond the 5 % band
+    n = beyond.size
+    pos, tension = np.zeros((n, 4)), np.zeros((n, 4))
+    pos[:, 0], pos[:, 2] = mid[0], mid[1]
+    tension[:] = mid[2:]
+    span = env.high[4] - env.low[4]
+    tension[:, 2] = np.where(beyond > 0, env.high[4] + (est.range_margin + beyond) * span, mid[4])
+    inp = JointInputs.build(est.robot, np.zeros((n, 2)), tendon_pos=pos, tendon_tension=tension)
+    out = est.estimate(inp)
+    _flag_is_or_of_mask(out)
+    expected = np.zeros((n, 6))
+    expected[:, :2] = np.array([0.05, 0.07]) * (1 + SIGMA_GROWTH * beyond)[:, None]
+    assert np.allclose(out.sigma, expected)
+    assert np.array_equal(out.sigma[:2], np.tile([0.05, 0.07, 0, 0, 0, 0], (2, 1)))  # inside: exactly calibrated
+    session = est.session()
+    streamed = np.concatenate([session.step(inp.slice(slice(i, i + 1))).sigma for i in range(n)])
+    assert np.array_equal(streamed, out.sigma)
+    assert base.estimate(inp).sigma is None  # a bundle without intervals answers none

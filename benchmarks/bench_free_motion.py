@@ -32,7 +32,7 @@ from clients.adapters import get_adapter
 from clients.sim import SimulatedController, contact_start, payload_of, twin_recording
 from service.bundles.load import load_bundle
 from service.bundles.registry import EMBEDDED_ROOT, Registry
-from service.estimators.base import Estimator, JointInputs
+from service.estimators.base import FLAG_DYNAMICS_IGNORED, Estimator, JointInputs
 from service.estimators.motion import InertiaCompensated
 
 
@@ -105,6 +105,26 @@ def single_sample_cost(est: Estimator, inputs: JointInputs) -> dict[str, float]:
                          "check": lambda: check.evaluate(one), "rnea": lambda: pin.rnea(model, data, q, qd, qdd)})
 
 
+def live_demo(robot_id: str, url: str, duration_s: float, seed: int, effects: str) -> str:
+    """One `wrench demo --no-live` run against a running service: its free-motion and contact RMSE, as a sentence."""
+    import io
+
+    from rich.console import Console
+
+    from clients.demo import run_demo
+
+    s = run_demo(robot_id, url, duration_s, seed=seed, effects=effects, live=False,
+                 console=Console(file=io.StringIO()))
+
+    def axes(key: str) -> str:
+        return " / ".join(f"{v:.2f}" for v in s[key][:3])
+
+    return (f"Live: `wrench demo --robot {robot_id} --no-live` against `wrench serve` (model {s['version']}, "
+            f"{s['cycles']} cycles: {s['fresh']} fresh, {s['stale']} stale, {s['invalid']} invalid answers on this "
+            f"loaded machine): RMSE f_x / f_y / f_z free motion {axes('rmse_free')} N ({s['answered_free']} "
+            f"answers), in contact {axes('rmse_contact')} N ({s['answered_contact']} answers).")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--robot", default="iiwa7")
@@ -112,6 +132,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--effects", default="@realistic")
     ap.add_argument("--identified", action="store_true", help="also fit and score an identified residual model")
+    ap.add_argument("--demo-url", help="also run `wrench demo --no-live` against the service at this URL (its default "
+                                       "model, real time, through the adapter) and record its summary")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
     rec, rows, inputs = demo_samples(args.robot, args.duration, args.seed, args.effects)
@@ -140,7 +162,9 @@ def main() -> None:
         us = (time.perf_counter() - t0) / inputs.n_samples * 1e6
         err = out.wrench - truth
         f, c = rmse(err[free])[:3], rmse(err[~free])[:3]
-        ign = "—" if out.dynamics_ignored is None else f"{np.median(out.dynamics_ignored[free]):.2f}"
+        flagged = (out.flags[free] & FLAG_DYNAMICS_IGNORED) != 0
+        ign = ("—" if out.dynamics_ignored is None else
+               f"{np.median(out.dynamics_ignored[free]):.2f} ({100 * flagged.mean():.0f} %)")
         lines.append(f"| {label} | {f[0]:.2f} / {f[1]:.2f} / **{f[2]:.2f}** | {c[0]:.2f} / {c[1]:.2f} / {c[2]:.2f} "
                      f"| {ign} | {us:.0f} |")
     costs = []
@@ -154,7 +178,8 @@ def main() -> None:
             f"{inputs.n_samples} samples ({args.duration:g} s at the adapter's rate, from the contact's start): "
             f"{int(free.sum())} in free motion, {int((~free).sum())} in contact. RMSE estimated - true wrench at the "
             "flange (N); ignored = median |M qdd + C qd| (N·m) in free motion as the static model reports it "
-            "(`dynamics_ignored`; the adapter sends no qdd, so C qd alone); µs = batch time per sample on this machine "
+            "(`dynamics_ignored`; the adapter sends no qdd, so C qd alone) and the share of free-motion samples "
+            "flagged `dynamics_ignored`; µs = batch time per sample on this machine "
             "(shared, loaded). Compensated rows (`InertiaCompensated`) differentiate the adapter's qd in the session "
             "(low-pass 5 ms unless the bundle says otherwise); a bundle with settings `dynamics: nominal` also takes "
             "out its identified joint friction. The identified residual model differentiates qd without a filter or "
@@ -163,6 +188,8 @@ def main() -> None:
             + "\n".join(lines)
             + "\n\nCost of the motion check (FLAG_DYNAMICS_IGNORED, `dynamics_ignored`) per single-sample estimate, "
             "thread-CPU time, least of 30 blocks of 200 calls: " + "; ".join(costs) + ".")
+    if args.demo_url:
+        body += "\n\n" + live_demo(args.robot, args.demo_url, args.duration, args.seed, args.effects)
     print(body)
     if not args.no_write:
         write_section("free-motion", f"Free-motion error on the demo scenario ({args.robot})", command_line(), body)

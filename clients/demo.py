@@ -178,6 +178,10 @@ def run_demo(robot: str, url: str, duration_s: float, *, plot: Path | None = Non
     axes = _axes_for(robot)
     console.print("RMSE estimated - true (fresh and stale answers): " + ", ".join(
         f"{AXES[i]} {summary['rmse'][i]:.2f}" for i in axes))
+    for phase, label in (("free", "free motion"), ("contact", "in contact")):
+        if summary[f"answered_{phase}"]:
+            console.print(f"  {label} ({summary[f'answered_{phase}']} answers): " + ", ".join(
+                f"{AXES[i]} {summary[f'rmse_{phase}'][i]:.2f}" for i in axes))
     if plot is not None:
         plot_run(run, robot, plot, f"{robot}: estimated vs true wrench, {source}")
         console.print(f"wrote {plot}")

@@ -140,11 +140,17 @@ class ControllerRun:
         ok = (self.status < 2) & np.all(np.isfinite(self.truth), axis=1)
         err = self.estimate[ok] - self.truth[ok]
         rmse = np.sqrt(np.mean(err ** 2, axis=0)).tolist() if err.size else [math.nan] * 6
+        # Free motion: the cycles whose true wrench is zero (nothing touches the robot); contact: the others.
+        free = np.all(self.truth[ok] == 0.0, axis=1)
+        by_phase = {name: (np.sqrt(np.mean(err[rows] ** 2, axis=0)).tolist() if rows.any() else [math.nan] * 6)
+                    for name, rows in (("free", free), ("contact", ~free))}
         step_us = self.step_s * 1e6
         return {
             "cycles": self.n, "fresh": int(fresh.sum()), "stale": int((self.status == 1).sum()),
             "invalid": int((self.status == 2).sum()), "stop": int(self.stop.sum()),
-            "rmse": rmse, "step_median_us": float(np.median(step_us)) if self.n else math.nan,
+            "rmse": rmse, "rmse_free": by_phase["free"], "rmse_contact": by_phase["contact"],
+            "answered_free": int(free.sum()), "answered_contact": int((~free).sum()),
+            "step_median_us": float(np.median(step_us)) if self.n else math.nan,
             "step_p99_us": float(np.percentile(step_us, 99)) if self.n else math.nan,
             "step_max_us": float(step_us.max()) if self.n else math.nan,
             "steps_over_period": int((self.step_s > period).sum()),

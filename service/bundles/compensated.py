@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     command = shlex.join(["python", "-m", "service.bundles.compensated", *(sys.argv[1:] if argv is None else argv)])
     rec, inputs = training_inputs(base.robot, args.n, args.seed, args.effects, args.qd_from_q)
     fit = identify(base.estimator, rec, inputs, filters)
-    dt = float(np.median(np.diff(rec.t)))
+    dt = float(f"{float(np.median(np.diff(rec.t))):.9g}")
     data = [f"wrench sim excitation --robot {args.robot} --n {args.n} --seed {args.seed} --effects '{args.effects}' "
             "(contact_fraction 0: free motion)"]
     settings = dict(m.settings) | {
@@ -108,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
              f"viscous joint friction goes into the static model; qdd from qd in the session (backward difference, "
              f"low-pass {fit['accel_filter_s']:g} s, chosen by the friction fit's residual). Network, gravity model "
              f"and intervals are {args.base}'s (intervals calibrated on static samples).")
-    readme = (f"# {args.robot} {m.name}, inertia-compensated\n\n{notes}\n\nProduced by:\n\n    {command}\n\n"
+    readme = (f"# {m.name}, inertia-compensated\n\n{notes}\n\nProduced by:\n\n    {command}\n\n"
               "Data:\n\n" + "\n".join(f"- {d}" for d in data) + "\n")
     path = write_bundle(
         args.out, name=f"{m.name}, inertia-compensated", version=args.out.name, robot=base.robot, kind=m.kind,

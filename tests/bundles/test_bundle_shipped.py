@@ -30,7 +30,7 @@ def test_shipped_bundle_verifies(robot, version, damping):
 
 #: The default model of a robot is its best shipped estimator on the realistic twin (models/README.md says why);
 #: robots without a learned bundle serve PFEM.
-LEARNED_DEFAULTS = {"iiwa7": ("static-dnn-1", "static-dnn"), "heavy6": ("residual-1", "residual"),
+LEARNED_DEFAULTS = {"iiwa7": ("static-dnn-2", "static-dnn"), "heavy6": ("residual-1", "residual"),
                     "lwr4": ("tool-gravity-1", "tool-gravity")}
 
 

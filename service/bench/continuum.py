@@ -34,7 +34,13 @@ from typing import Any
 
 import numpy as np
 
-from service.bench.user_tests import TestRecordingError, flagged_fraction, markdown_test_sets, out_of_range_channels
+from service.bench.user_tests import (
+    TestRecordingError,
+    channels_out,
+    flagged_fraction,
+    markdown_test_sets,
+    out_of_range_channels,
+)
 from service.estimators.base import FLAG_OUT_OF_RANGE, JointInputs
 from service.estimators.sequence import SequenceEstimator
 from service.estimators.uncertainty import ConformalIntervals
@@ -709,6 +715,9 @@ def run_real(bc: ContinuumBenchConfig, folds: Sequence[int] | None = None) -> di
     kinds += [k for fs, (_, ks) in feature_sets.items() for k in (ks if fs == "tendons" else [f"{k}+angles"
                                                                                                 for k in ks])]
     preds: dict[str, dict[int, np.ndarray]] = {k: {} for k in kinds}
+    #: per network kind and fold: the distance outside the envelope (training spans) of the held-out trial's samples
+    dist: dict[str, dict[int, np.ndarray]] = {}
+    user_dist: dict[str, dict[str, list[np.ndarray]]] = {t.label: {} for t in user}
     for i in folds:
         trial = trials[i]
         inputs = JointInputs.build(tdcr.TDCR_ROBOT, trial.joint_angle, tendon_pos=trial.wire_length,  # type: ignore[arg-type]
@@ -739,10 +748,13 @@ def run_real(bc: ContinuumBenchConfig, folds: Sequence[int] | None = None) -> di
                 model = train_or_load(f"real-{tag}-fold{i}", cfg, tcfg, tr, None, desc, bc)
                 est = model.estimator(tdcr.TDCR_ROBOT, feats)
                 preds[tag][i], _ = stream(est, inputs)
+                dist.setdefault(tag, {})[i] = est.envelope.distance(est.features(inputs))
                 for t in user:
-                    out = est.estimate(tdcr_inputs(t.recording))
+                    u_inputs = tdcr_inputs(t.recording)
+                    out = est.estimate(u_inputs)
                     user_preds[t.label].setdefault(tag, []).append(out.wrench[:, est.out_cols])
                     user_flags[t.label].setdefault(tag, []).append(out)
+                    user_dist[t.label].setdefault(tag, []).append(est.envelope.distance(est.features(u_inputs)))
         bc.log(f"real data: fold {i + 1}/{len(trials)} ({trial.name}) done")
     pooled, per_trial = {}, {}
     for kind in kinds:
@@ -754,8 +766,17 @@ def run_real(bc: ContinuumBenchConfig, folds: Sequence[int] | None = None) -> di
     plot = plot_real(trials, folds, preds, best, bc.out_dir)
     # The user's recordings: every fold's model (each trained on the other trials) scored on the whole file, the
     # predictions pooled over the folds (the expected error of one of these models on it).
+    # Intervals of the networks: split-conformal on the held-out trials' errors (cross-conformal over the folds):
+    # trial i is covered with the quantile of the other folds' held-out |error|, a user's file with all folds'.
     test_sets: dict[str, dict[str, Any]] = {"leave-one-trial-out": {
         k: pooled[k] | {"out_of_range": None, "out_of_range_channels": ""} for k in kinds if k != "mean"}}
+    errors = {k: {i: np.abs(preds[k][i] - trials[i].force) for i in folds} for k in dist}
+    for k in dist:
+        entry = test_sets["leave-one-trial-out"][k]
+        entry["out_of_range"] = float(np.mean(np.concatenate([dist[k][i] > 0 for i in folds])))
+        if len(folds) > 1:
+            hw = {i: _half_width(np.concatenate([errors[k][j] for j in folds if j != i])) for i in folds}
+            entry |= _coverage([errors[k][i] for i in folds], [dist[k][i] for i in folds], [hw[i] for i in folds])
     for t in user:
         y_u = tdcr_force(t.recording)
         test_sets[t.label] = {}
@@ -764,7 +785,11 @@ def run_real(bc: ContinuumBenchConfig, folds: Sequence[int] | None = None) -> di
             m = real_metrics(np.concatenate(parts), np.concatenate([y_u] * len(parts)), span)
             m["out_of_range"] = (float(np.mean([flagged_fraction(o.flags, FLAG_OUT_OF_RANGE) for o in outs]))
                                  if outs else None)
-            m["out_of_range_channels"] = out_of_range_channels(outs[0]) if outs else ""
+            m["out_of_range_channels"] = (channels_out(np.concatenate([o.out_of_range for o in outs]),
+                                                       outs[0].input_channels) if outs else "")
+            if kind in errors:
+                hw_all = _half_width(np.concatenate(list(errors[kind].values())))
+                m |= _coverage([np.abs(p - y_u) for p in parts], user_dist[t.label][kind], [hw_all] * len(parts))
             test_sets[t.label][kind] = m
     return {"trials": [t.name for t in trials], "folds": [trials[i].name for i in folds], "span": span.tolist(),
             "window": plan.real_window, "features": ["wire length #0", "wire length #1", "loadcell #0",
@@ -773,6 +798,34 @@ def run_real(bc: ContinuumBenchConfig, folds: Sequence[int] | None = None) -> di
             "median_trial_r2": {k: [float(np.nanmedian([per_trial[k][n]["r2"][c] for n in per_trial[k]]))
                                     for c in range(2)] for k in kinds},
             "plot": plot, "test_sets": test_sets}
+
+
+def _half_width(abs_errors: np.ndarray, level: float = 0.9) -> np.ndarray:
+    """The split-conformal half-width per output (N): the ceil((n + 1) level)-th smallest |error|.
+
+    `ConformalIntervals` with a constant scale (rho = 1).
+    """
+    return np.asarray(ConformalIntervals.calibrate(abs_errors, np.ones_like(abs_errors), level).scale)
+
+
+def _coverage(abs_errors: list[np.ndarray], distance: list[np.ndarray], half_width: list[np.ndarray]
+              ) -> dict[str, float | None]:
+    """Coverage (min over the outputs) of half_width inside the envelope, and outside it without and with widening.
+
+    Widened: sigma = half_width (1 + SIGMA_GROWTH d) (`envelope.widen_sigma`), d = distance outside in spans.
+    """
+    from service.estimators.envelope import widen_sigma
+
+    e, d = np.concatenate(abs_errors), np.concatenate(distance)
+    hw = np.concatenate([np.broadcast_to(h, a.shape) for h, a in zip(half_width, abs_errors, strict=True)])
+    wide = widen_sigma(hw, d) if np.any(d > 0) else hw
+    out, inside = d > 0, d == 0
+
+    def cover(sigma: np.ndarray, m: np.ndarray) -> float | None:
+        return float((e[m] <= sigma[m]).mean(axis=0).min()) if m.any() else None
+
+    return {"coverage_inside": cover(hw, inside), "coverage_outside_calibrated": cover(hw, out),
+            "coverage_outside": cover(wide, out)}
 
 
 # --- the user's recordings (--test) ------------------------------------------------------------------------------
@@ -859,12 +912,15 @@ def user_sets_markdown(title: str, sets: dict[str, dict[str, Any]], real: bool) 
                 return "" if m.get(key) is None else f"{m[key]:.2f}"
 
             cells = ([f"{m['rmse_fraction_of_range'][0]:.3f}", f"{m['rmse_fraction_of_range'][1]:.3f}",
-                      f"{m['r2'][0]:.2f}", f"{m['r2'][1]:.2f}"] if real else
+                      f"{m['r2'][0]:.2f}", f"{m['r2'][1]:.2f}", cover("coverage_inside"),
+                      (f"{cover('coverage_outside_calibrated')} -> {cover('coverage_outside')}"
+                       if m.get("coverage_outside") is not None else "")] if real else
                      [_f(m["rmse"]["f_x"]), _f(m["rmse"]["f_y"]), _f(m["rmse"]["|F|"]), cover("coverage_inside"),
                       cover("coverage_outside")])
             rows.append([set_name, label_of(k) if real else k, *cells,
                          "" if share is None else f"{100 * share:.0f}%", m.get("out_of_range_channels", "")])
-    cols = (["test set", "estimator", "fx RMSE / range", "fy RMSE / range", "R² fx", "R² fy"] if real else
+    cols = (["test set", "estimator", "fx RMSE / range", "fy RMSE / range", "R² fx", "R² fy", "90% cover in",
+             "90% cover out (calibrated -> widened)"] if real else
             ["test set", "estimator", "F_x RMSE N", "F_y RMSE N", "abs F RMSE N", "90% cover in",
              "90% cover out"])
     return markdown_test_sets(title, [*cols, "out of range", "channels out"], rows)
@@ -1133,8 +1189,10 @@ def render_markdown(res: dict[str, Any]) -> str:
     if real and len(real.get("test_sets", {})) > 1:
         L += ["", user_sets_markdown("**Test sets (real TDCR)** — the pooled leave-one-trial-out predictions and "
                                      "your recordings (--test) scored by every fold's networks, pooled over the "
-                                     "folds; share of samples outside the training envelope", real["test_sets"],
-                                     real=True)]
+                                     "folds; 90 % intervals of the networks: the conformal quantile of the other "
+                                     "folds' held-out |error| (all folds' for your files), coverage inside and "
+                                     "outside the training envelope; share of samples outside",
+                                     real["test_sets"], real=True)]
     L.append("")
     tr = res.get("training")
     timing = f"Run time {res['seconds'] / 60:.1f} min"

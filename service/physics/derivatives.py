@@ -11,7 +11,8 @@ Offline (`derive_offline`, zero phase): per episode, y = filtfilt(butter(order 4
     qdd[k] = (y[k+1] - 2 y[k] + y[k-1]) / h²       rad/s²  (m/s²)
 with h = 1 / rate_hz. The forward-backward pass squares the filter's magnitude, |H_zp(f)| = |H(f)|², and
 cancels its phase: no delay. At cutoff_hz the zero-phase response is 1/2 (-6 dB); it is maximally flat below,
-so motion well below the cut-off passes unchanged (bias < 1e-6 below cutoff/3), and it falls with f^-8 above.
+so motion well below the cut-off passes nearly unchanged (attenuation about (f / cutoff)^8: 1e-8 at cutoff/10,
+1.4e-4 at cutoff/3, 3.7e-3 at cutoff/2), and it falls with f^-8 above.
 Why not Savitzky-Golay (scipy.signal.savgol_filter, deriv=2): at the same -3 dB bandwidth its qdd noise gain is
 2.3 times larger (measured: 2.16 vs 0.93 × f3dB^2.5 at 1 kHz), because its stopband has sidelobes that the
 second derivative's f² weighting turns into noise; the Butterworth stopband falls monotonically.
@@ -80,7 +81,7 @@ GAP_CUTOFF_PERIODS = 0.25
 #: End padding: a quintic fitted over EDGE_WINDOW_PERIODS cut-off periods of data at each episode end carries
 #: the episode PAD_CUTOFF_PERIODS periods further (see `_end_pad`); scipy's odd extension adds ODD_PAD_CUTOFF_PERIODS
 #: more, so that the filter's start-up transient (a 4th-order Butterworth decays with a time constant of
-#: 1 / (2 pi sin(pi/8) cutoff) = 0.42 / cutoff) has died out before it reaches the padding, let alone the data.
+#: 1 / (2 pi sin(pi/8) cutoff) = 0.42 / cutoff) has decayed below 1e-3 before it reaches the padding.
 EDGE_POLY_ORDER = 5
 EDGE_WINDOW_PERIODS = 2.0
 PAD_CUTOFF_PERIODS = 3.0
@@ -111,7 +112,8 @@ class DerivationInfo:
     method: OFFLINE_METHOD or CAUSAL_METHOD; rate_hz: the sample rate the filter ran at (Hz); cutoff_hz: the
     Butterworth design frequency (Hz); order: its order (before the forward-backward pass); delay_s: lag of the
     derived channels behind the true derivative (s; 0 for the zero-phase method); channels: the derived channels
-    ("qd", "qdd"); edge_s: within this time of an episode end the error exceeds `expected_error` (s);
+    ("qd", "qdd"); edge_s: within this time of an episode end (for the causal filter: of its start) the error
+    exceeds `expected_error` (s);
     resampled_episodes: episodes with non-uniform time stamps, resampled onto the uniform grid;
     unfiltered_episodes: 2-sample episodes, where qd is the plain difference (nothing to filter).
     """

@@ -55,13 +55,17 @@ def test_upload_activate_rollback(client, tmp_path):
     assert r.json() == {"robot": "iiwa7", "version": "dls-7", "active": "pfem-1"}
     versions = {v["version"]: v for v in client.get("/v1/robots/iiwa7/models").json()["versions"]}
     assert versions["dls-7"]["valid"] is True and versions["dls-7"]["kind"] == "jacobian"
-    pfem = client.post(URL, json={"q": Q, "tau": TAU}).json()
+    # A nearly stretched arm: near-singular, the one kind of pose where the DLS model damps (elsewhere it is exact).
+    q_near_singular = [0.0, 1e-3, 0.0, 1e-3, 0.0, 1e-3, 0.0]
+    body = {"q": q_near_singular, "tau": TAU}
+    pfem = client.post(URL, json=body).json()
+    assert "near_singular" in pfem["flags"]
     assert client.post("/v1/robots/iiwa7/models/dls-7/activate", headers=AUTH).json()["active"] == "dls-7"
-    dls = client.post(URL, json={"q": Q, "tau": TAU}).json()
+    dls = client.post(URL, json=body).json()
     assert dls["version"] == "dls-7" and not np.allclose(dls["wrench"], pfem["wrench"])
     r = client.post("/v1/robots/iiwa7/rollback", headers=AUTH)
     assert r.status_code == 200 and r.json()["active"] == "pfem-1"
-    assert client.post(URL, json={"q": Q, "tau": TAU}).json()["wrench"] == pfem["wrench"]
+    assert client.post(URL, json=body).json()["wrench"] == pfem["wrench"]
 
 
 def test_multipart_upload(client, tmp_path):

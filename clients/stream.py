@@ -83,7 +83,7 @@ class AsyncStream:
                  reconnect: Backoff | None = DEFAULT_RECONNECT, queue_size: int = 1024,
                  on_answer: Callable[[Estimate | Rejected], None] | None = None,
                  on_gap: Callable[[Gap], None] | None = None, on_state: Callable[[str], None] | None = None,
-                 ping_interval: float | None = 5.0):
+                 ping_interval: float | None = 5.0, deadline_s: float | None = None):
         self.url = ws_url(url, robot)
         self.robot = robot
         self.codec = Codec(framing)
@@ -108,6 +108,8 @@ class AsyncStream:
             hello["g"] = list(g)
         if drift_time_constant_s is not None:
             hello["drift_time_constant_s"] = float(drift_time_constant_s)
+        if deadline_s is not None:  # the service's default: two periods of rate_hz (0: every sample, in order)
+            hello["deadline_s"] = float(deadline_s)
         self.hello = hello
         self.info: SessionInfo | None = None
         self.state = "new"
@@ -117,6 +119,7 @@ class AsyncStream:
         self.missing = 0  # samples sent whose answer never came (the service dropped it, or the session was lost)
         self.client_dropped = 0  # answers dropped from a full recv queue (nobody read them)
         self.server_dropped = 0  # the service's drop-oldest count, summed over sessions
+        self.server_skipped = 0  # samples the service skipped to answer a newer one in time (deadline sessions)
         self.sent = 0
         self.answered = 0
         self._ws: Any = None
@@ -372,6 +375,8 @@ class AsyncStream:
                             break
                         del outstanding[first]
                         self.missing += 1
+                        self._skipped_waiter(first)
+                    self.server_skipped += int(msg.get("skipped", 0))
                     dropped = int(msg.get("dropped", 0))
                     if dropped > self._session_dropped:
                         self.server_dropped += dropped - self._session_dropped
@@ -386,6 +391,16 @@ class AsyncStream:
                         self._tare_fetch = False
                         asyncio.get_running_loop().create_task(self._fetch_offset())
                     self._deliver(seq, ans)
+                elif typ == "skipped":  # no estimate in time for these samples: an honest "none"
+                    seq = msg.get("seq")
+                    self.server_skipped += int(msg.get("count", 1))
+                    while outstanding:  # counted missing, as a dropped answer; a lock-step waiter is told
+                        first = next(iter(outstanding))
+                        if seq is None or first > seq:
+                            break
+                        del outstanding[first]
+                        self.missing += 1
+                        self._skipped_waiter(first)
                 elif typ == "error":
                     seq = msg.get("seq")
                     err = Rejected(seq, str(msg.get("error", "")), str(msg.get("detail", "")))
@@ -420,6 +435,17 @@ class AsyncStream:
         """A tare set before the first sample: learn its offset (an empty payload control acknowledges it)."""
         with contextlib.suppress(Exception):
             await self._control({"type": "payload"})
+
+    def _skipped_waiter(self, seq: int) -> None:
+        """A lock-step `estimate` waiting for a sample the service skipped gets a Rejected, not a timeout.
+
+        (Callbacks and `recv` see no frame for it: like a dropped answer it is counted in `missing`, and
+        `server_skipped` says the service skipped it to answer a newer sample within its deadline.)
+        """
+        waiter = self._waiters.pop(seq, None)
+        if waiter is not None and not waiter.done():
+            waiter.set_result(Rejected(seq, "skipped", "no estimate within the sample's deadline on the service; "
+                                                       "send the next sample"))
 
     def _deliver(self, seq: Any, ans: Estimate | Rejected) -> None:
         waiter = self._waiters.pop(seq, None) if seq is not None else None

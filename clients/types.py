@@ -91,6 +91,10 @@ class Estimate:
     drift_tracking: bool = False
     dropped: int = 0
     session_id: int | None = None
+    #: samples the service skipped since the previous answer (a session with a deadline that fell behind)
+    skipped: int = 0
+    #: the service's age of this answer: sample read -> answer handed to the transport (deadline sessions)
+    age_s: float | None = None
 
     @property
     def stale_model(self) -> bool:
@@ -207,7 +211,8 @@ def estimate_from_answer(msg: Mapping[str, Any], latency_s: float, *, frame: str
                     server_latency_s=None if lat is None else float(lat) * 1e-6,
                     tared=bool(msg.get("tared", False)) or offset is not None,
                     drift_tracking=bool(msg.get("drift_tracking", False)), dropped=int(msg.get("dropped", 0)),
-                    session_id=session_id)
+                    session_id=session_id, skipped=int(msg.get("skipped", 0)),
+                    age_s=None if msg.get("age_us") is None else float(msg["age_us"]) * 1e-6)
 
 
 def _nan_none(values: Any) -> np.ndarray:

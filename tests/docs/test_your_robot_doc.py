@@ -81,7 +81,7 @@ def test_the_walkthrough_runs_as_written(tmp_path):
                 wait_ready(url, server, log)
                 continue
             r = subprocess.run(["bash", "-euo", "pipefail", "-c", block], cwd=work, env=env, capture_output=True,
-                               text=True, timeout=600)
+                               text=True, timeout=240)  # a hung block fails here, inside the test's own limit
             assert r.returncode == 0, f"block failed:\n{block}\nstdout:\n{r.stdout}\nstderr:\n{r.stderr}"
             outputs.append(r.stdout)
     finally:
@@ -98,7 +98,7 @@ def test_the_walkthrough_runs_as_written(tmp_path):
     answer = json.loads(by_start["curl -s"])
     assert answer["robot"] == "teststand" and answer["components"] == ["f_x", "f_y", "f_z"]
     assert answer["force_base"][1] is None and answer["force_base"][2] is not None
-    assert "sample 199:" in by_start["python -"]
+    assert "sample 199 [" in by_start["python -"]
     eval_out = outputs[-1]
     table = [line.rstrip() for line in blocks("text")[0].strip().splitlines()]
     printed = [line.rstrip() for line in eval_out.splitlines()]

@@ -125,32 +125,23 @@ def live_demo(robot_id: str, url: str, duration_s: float, seed: int, effects: st
             f"answers), in contact {axes('rmse_contact')} N ({s['answered_contact']} answers).")
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--robot", default="iiwa7")
-    ap.add_argument("--duration", type=float, default=10.0, help="seconds of the demo's control loop")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--effects", default="@realistic")
-    ap.add_argument("--identified", action="store_true", help="also fit and score an identified residual model")
-    ap.add_argument("--demo-url", help="also run `wrench demo --no-live` against the service at this URL (its default "
-                                       "model, real time, through the adapter) and record its summary")
-    ap.add_argument("--no-write", action="store_true")
-    args = ap.parse_args()
-    rec, rows, inputs = demo_samples(args.robot, args.duration, args.seed, args.effects)
+def robot_section(robot_id: str, args: argparse.Namespace, timing: bool) -> str:
+    """The table of one robot (and, with `timing`, the cost of the motion check; with --demo-url, the live run)."""
+    rec, rows, inputs = demo_samples(robot_id, args.duration, args.seed, args.effects)
     truth = np.asarray(rec.wrench)[rows]
     free = np.asarray(rec.extra["x_contact"])[rows] == 0
     registry = Registry(EMBEDDED_ROOT)
-    default = registry.active_version(args.robot)
+    default = registry.active_version(robot_id)
     models: list[tuple[str, Estimator]] = []
-    for version in [v.version for v in registry.versions(args.robot)]:
-        bundle = load_bundle(EMBEDDED_ROOT / args.robot / version)
+    for version in [v.version for v in registry.versions(robot_id)]:
+        bundle = load_bundle(EMBEDDED_ROOT / robot_id / version)
         est = bundle.estimator
         label = f"{version}{' (default)' if version == default else ''}"
         models.append((label, est))
         if not est.models_dynamics and not est.stateful:
             models.append((f"{version} + nominal M qdd + C qd (no friction)", InertiaCompensated(est)))
     if args.identified:
-        models.append(("identified RBD + friction (residual)", identified_model(args.robot, args.effects)))
+        models.append(("identified RBD + friction (residual)", identified_model(robot_id, args.effects)))
     lines = []
     for label, est in models:
         t0 = time.perf_counter()
@@ -167,32 +158,51 @@ def main() -> None:
                f"{np.median(out.dynamics_ignored[free]):.2f} ({100 * flagged.mean():.0f} %)")
         lines.append(f"| {label} | {f[0]:.2f} / {f[1]:.2f} / **{f[2]:.2f}** | {c[0]:.2f} / {c[1]:.2f} / {c[2]:.2f} "
                      f"| {ign} | {us:.0f} |")
-    costs = []
-    for label, est in models:
-        if label.startswith(("pfem-1", "static-dnn-1")) and "+" not in label:
-            c = single_sample_cost(est, inputs)
-            costs.append(f"{label.split()[0]} {c['without']:.1f} µs without qd, {c['with']:.1f} µs with qd; "
-                         f"the check alone (`MotionCheck.evaluate`) {c['check']:.1f} µs, of which pinocchio.rnea "
-                         f"{c['rnea']:.1f} µs")
-    body = (f"`wrench demo --robot {args.robot}` scenario (digital twin, seed {args.seed}, effects {args.effects}), "
-            f"{inputs.n_samples} samples ({args.duration:g} s at the adapter's rate, from the contact's start): "
-            f"{int(free.sum())} in free motion, {int((~free).sum())} in contact. RMSE estimated - true wrench at the "
-            "flange (N); ignored = median |M qdd + C qd| (N·m) in free motion as the static model reports it "
-            "(`dynamics_ignored`; the adapter sends no qdd, so C qd alone) and the share of free-motion samples "
-            "flagged `dynamics_ignored`; µs = batch time per sample on this machine "
-            "(shared, loaded). Compensated rows (`InertiaCompensated`) differentiate the adapter's qd in the session "
-            "(low-pass 5 ms unless the bundle says otherwise); a bundle with settings `dynamics: nominal` also takes "
-            "out its identified joint friction. The identified residual model differentiates qd without a filter or "
-            "a jump guard, so the replay's two qd discontinuities (first sample, loop) weigh on its RMSE.\n\n"
+    body = (f"### {robot_id}\n\n{inputs.n_samples} samples: {int(free.sum())} in free motion, "
+            f"{int((~free).sum())} in contact.\n\n"
             "| model | free f_x / f_y / f_z | contact f_x / f_y / f_z | ignored | µs |\n|---|---|---|---|---|\n"
-            + "\n".join(lines)
-            + "\n\nCost of the motion check (FLAG_DYNAMICS_IGNORED, `dynamics_ignored`) per single-sample estimate, "
-            "thread-CPU time, least of 30 blocks of 200 calls: " + "; ".join(costs) + ".")
+            + "\n".join(lines))
+    if timing:
+        costs = []
+        for label, est in models:
+            if label.split()[0] in ("pfem-1", "static-dnn-1") and "+" not in label:
+                c = single_sample_cost(est, inputs)
+                costs.append(f"{label.split()[0]} {c['without']:.1f} µs without qd, {c['with']:.1f} µs with qd; "
+                             f"the check alone (`MotionCheck.evaluate`) {c['check']:.1f} µs, of which "
+                             f"pinocchio.rnea {c['rnea']:.1f} µs")
+        body += ("\n\nCost of the motion check (FLAG_DYNAMICS_IGNORED, `dynamics_ignored`) per single-sample "
+                 "estimate, thread-CPU time, least of 30 blocks of 200 calls: " + "; ".join(costs) + ".")
     if args.demo_url:
-        body += "\n\n" + live_demo(args.robot, args.demo_url, args.duration, args.seed, args.effects)
+        body += "\n\n" + live_demo(robot_id, args.demo_url, args.duration, args.seed, args.effects)
+    return body
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--robot", default="iiwa7", help="robot ids, comma-separated")
+    ap.add_argument("--duration", type=float, default=10.0, help="seconds of the demo's control loop")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--effects", default="@realistic")
+    ap.add_argument("--identified", action="store_true", help="also fit and score an identified residual model")
+    ap.add_argument("--demo-url", help="also run `wrench demo --no-live` against the service at this URL (its default "
+                                       "model, real time, through the adapter) and record its summary")
+    ap.add_argument("--no-write", action="store_true")
+    args = ap.parse_args()
+    robots = [r.strip() for r in args.robot.split(",") if r.strip()]
+    intro = (f"Each robot's `wrench demo --robot ROBOT` scenario (digital twin, seed {args.seed}, effects "
+             f"{args.effects}), {args.duration:g} s at the adapter's rate from the contact's start. RMSE estimated - "
+             "true wrench at the flange (N); ignored = median |M qdd + C qd| (N·m) in free motion as the static model "
+             "reports it (`dynamics_ignored`; the adapters send no qdd, so C qd alone) and the share of free-motion "
+             "samples flagged `dynamics_ignored`; µs = batch time per sample on this machine (shared, loaded). "
+             "Compensated rows (`InertiaCompensated`) differentiate the adapter's qd in the session (low-pass 5 ms "
+             "unless the bundle says otherwise); a bundle with settings `dynamics: nominal` (`-2` versions, "
+             "`python -m service.bundles.compensated`) also takes out its identified joint friction. The identified "
+             "residual model differentiates qd without a filter or a jump guard, so the replay's two qd "
+             "discontinuities (first sample, loop) weigh on its RMSE.")
+    body = intro + "\n\n" + "\n\n".join(robot_section(r, args, timing=(i == 0)) for i, r in enumerate(robots))
     print(body)
     if not args.no_write:
-        write_section("free-motion", f"Free-motion error on the demo scenario ({args.robot})", command_line(), body)
+        write_section("free-motion", "Free-motion error on the demo scenarios", command_line(), body)
 
 
 if __name__ == "__main__":

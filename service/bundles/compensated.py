@@ -36,8 +36,8 @@ def training_inputs(robot: Any, n: int, seed: int, effects: str, qd_from_q: bool
     from service.sim.effects import parse_effects
     from service.sim.scenarios import get_scenarios, no_progress
 
-    rec = get_scenarios()["excitation"].generate(robot, n, seed, parse_effects(effects, robot), no_progress,
-                                                 contact_fraction=0.0)
+    kw: dict[str, Any] = {"contact_fraction": 0.0}  # the scenario's own keyword: free motion only
+    rec = get_scenarios()["excitation"].generate(robot, n, seed, parse_effects(effects, robot), no_progress, **kw)
     qd = rec.qd
     if qd_from_q:  # backward difference per episode, 0 at each episode's first sample (as the client adapter)
         step = np.diff(rec.t)

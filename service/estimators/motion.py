@@ -318,7 +318,7 @@ class InertiaCompensatedSession(EstimatorSession):
                 restart = False
             self.restart = restart
             prev_qd, prev_t = qd[i], t_i
-        self.prev_qd, self.prev_t = prev_qd.copy(), prev_t
+        self.prev_qd, self.prev_t = (None if prev_qd is None else prev_qd.copy()), prev_t
         self.qdd = None if acc is None else np.array(acc, copy=True)
         return out
 

@@ -29,9 +29,23 @@ def test_shipped_bundle_verifies(robot, version, damping):
 
 
 #: The default model of a robot is its best shipped estimator on the realistic twin (models/README.md says why);
-#: robots without a learned bundle serve PFEM.
+#: robots used moving without a learned bundle serve DLS inertia-compensated (dls-2), the others PFEM.
 LEARNED_DEFAULTS = {"iiwa7": ("static-dnn-2", "static-dnn"), "heavy6": ("residual-1", "residual"),
-                    "lwr4": ("tool-gravity-1", "tool-gravity")}
+                    "lwr4": ("tool-gravity-1", "tool-gravity"), "iiwa14": ("dls-2", "jacobian"),
+                    "panda": ("dls-2", "jacobian"), "ur5": ("dls-2", "jacobian"), "psm": ("dls-2", "jacobian")}
+
+
+@pytest.mark.parametrize("robot, version", [("iiwa7", "static-dnn-2"), ("iiwa14", "dls-2"), ("panda", "dls-2"),
+                                            ("ur5", "dls-2"), ("psm", "dls-2")])
+def test_shipped_compensated_bundles_are_their_static_base_served_moving(robot, version):
+    m, _ = read_manifest(EMBEDDED_ROOT / robot / version)
+    base, _ = read_manifest(EMBEDDED_ROOT / robot / m.settings["static_base"])
+    assert m.settings["dynamics"] == "nominal" and m.kind == base.kind
+    assert m.provenance.command.startswith("python -m service.bundles.compensated")
+    assert [n.sha256 for n in m.networks] == [n.sha256 for n in base.networks]
+    friction = m.settings["friction"]
+    assert len(friction["fc"]) == len(friction["fv"]) == len(m.robot.joint_names)
+    assert all(fc >= 0 for fc in friction["fc"])  # Coulomb friction opposes motion
 
 
 @pytest.mark.parametrize("robot", ROBOTS)

@@ -6,23 +6,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from offline_testlib import FORCE_POINT_M, URDF
 
 from service.bundles.create import create_bundle
 from service.physics.core import Physics
 from service.recordings import Recording, save_recording
 from service.robots import get_robot
 
-URDF = Path(__file__).resolve().parent.parent / "data" / "user_arm" / "arm3.urdf"
-ROBOT = "user_arm3"
-
 
 @pytest.fixture(scope="session")
 def arm3():
     return get_robot(URDF)
-
-
-#: Where the test force acts: this point in flange axes, from the flange origin (m).
-FORCE_POINT_M = (0.0, 0.02, 0.05)
 
 
 @pytest.fixture(scope="session")

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from conftest import FORCE_POINT_M, ROBOT
+from offline_testlib import FORCE_POINT_M, ROBOT
 from typer.testing import CliRunner
 
 from service.cli import app

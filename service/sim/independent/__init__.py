@@ -5,8 +5,8 @@ torque (`pinocchio.rnea` on the robot's model), effects (`effects`) and test cas
 Used to test a sim-to-real gap diagnosis on effects it may or may not have in its vocabulary:
 
     from service.sim.independent import independent_cases, write_cases
-    cases = independent_cases(("panda", "ur5", "iiwa7"), n=12, seed=0)
-    write_cases("out/", n=12, seed=0)   # <case_id>.parquet + <case_id>.truth.json + index.json
+    cases = independent_cases(("panda", "ur5", "iiwa7"), n=16, seed=0)
+    write_cases("out/", n=16, seed=0)   # <case_id>.parquet + <case_id>.truth.json + index.json
 """
 
 from service.sim.independent.cases import RECIPES, SIZE_BANDS, IndependentCase, independent_cases, write_cases

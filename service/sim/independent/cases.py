@@ -4,7 +4,7 @@
 case k of a robot is the same whatever n is. Of every 5 consecutive cases 3 carry one effect and 2 carry two
 (on different joints where the effect is placed on joints). The effects cycle through `RECIPES` in a per-robot
 shuffled order, so n >= len(RECIPES) covers every recipe once per robot; the size bands cycle through
-`SIZE_BANDS`. Sizes are set by the effect's signature-to-noise ratio
+`SIZE_BANDS`; the default n = 16 is 22 effects, one per recipe. Sizes are set by the effect's signature-to-noise ratio
 
     snr = max_j rms_t(tau_sensed_with_effect_j - tau_sensed_nominal_j) / sigma_j
 
@@ -375,7 +375,7 @@ def _size_units(effect: fx.Effect, unit: fx.Effect) -> float:
     return float(getattr(effect, name) / getattr(unit, name))
 
 
-def independent_cases(robot_ids: Sequence[str] = ("panda", "ur5", "iiwa7"), n: int = 12,
+def independent_cases(robot_ids: Sequence[str] = ("panda", "ur5", "iiwa7"), n: int = 16,
                       seed: int = 0) -> list[IndependentCase]:
     """n cases per robot (robots in the given order), deterministic in the seed."""
     if n < 1:
@@ -383,7 +383,7 @@ def independent_cases(robot_ids: Sequence[str] = ("panda", "ur5", "iiwa7"), n: i
     return [make_case(rid, seed, k) for rid in robot_ids for k in range(n)]
 
 
-def write_cases(out_dir: str | Path, robot_ids: Sequence[str] = ("panda", "ur5", "iiwa7"), n: int = 12,
+def write_cases(out_dir: str | Path, robot_ids: Sequence[str] = ("panda", "ur5", "iiwa7"), n: int = 16,
                 seed: int = 0, suffix: str = ".parquet") -> list[Path]:
     """Save each case as `<case_id><suffix>` (a recording) and `<case_id>.truth.json`; plus `index.json`.
 

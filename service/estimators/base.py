@@ -156,8 +156,8 @@ class WrenchEstimate:
     so columns whose singular value is small are the wrench directions the pose cannot observe.
     tau_ext [N, n]: the external joint torque the estimate rests on, N·m (where the estimator has one).
     dynamics_ignored [N]: for a static estimator, |M(q) qdd + C(q, qd) qd| (N·m, nominal model, 2-norm over the
-    joints): the inertial joint torque it treats as contact (C qd alone when the samples carry no qdd: then a lower
-    bound); None where the estimator models the dynamics or the samples carry no qd (`motion.MotionCheck`).
+    joints): the inertial joint torque it treats as contact (C qd alone when the samples carry no qdd: its velocity
+    part only); None where the estimator models the dynamics or the samples carry no qd (`motion.MotionCheck`).
     out_of_range [N, C] bool with input_channels (C names such as "q_3", "tau_7"): which input channels lie
     outside the model's training envelope, per sample; None for models without an envelope.
     """

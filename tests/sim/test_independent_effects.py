@@ -329,3 +329,11 @@ def test_write_cases_round_trip(tmp_path):
         assert rec.effects is None or "friction" not in str(rec.effects)  # the truth stays out of the file
         truth = json.loads((tmp_path / f"{case.case_id}.truth.json").read_text())
         assert truth == json.loads(json.dumps(case.truth()))
+
+
+def test_write_cases_as_csv_loads_back_exactly(tmp_path):
+    (path,) = write_cases(tmp_path, robot_ids=("panda",), n=1, seed=5, suffix=".csv")
+    (case,) = independent_cases(("panda",), n=1, seed=5)
+    rec = load_recording(path)
+    assert np.array_equal(rec.tau, case.recording.tau) and np.array_equal(rec.t, case.recording.t)
+    assert np.array_equal(rec.gravity, case.recording.gravity)

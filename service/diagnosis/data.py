@@ -19,6 +19,7 @@ path- and time-dependent quantities (derivatives, play and hysteresis paths, dri
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -119,6 +120,22 @@ def channel_of(rec: Recording, robot: Robot) -> tuple[str, np.ndarray, np.ndarra
         raise DiagnosisError(f"the recording has motor currents but {robot.id} senses by {robot.sensing_mode}; "
                              "give tau_* columns or the robot that records currents")
     raise DiagnosisError("the recording has neither tau_* nor cur_* columns: nothing to compare the model with")
+
+
+def twin_robot(robot: Robot, kind: str) -> Robot:
+    """The robot as the twin must simulate it to measure `kind` ("tau" or "cur").
+
+    A motor-current robot whose recording has joint torques (a torque sensor or a drive that reports torque) is
+    simulated with joint-torque sensing, so the twin's channel is N·m like the recording's; the rigid-body model is
+    the same object.
+    """
+    want = "motor_current" if kind == "cur" else "joint_torque"
+    if robot.sensing_mode == want:
+        return robot
+    if want == "motor_current":
+        raise DiagnosisError(f"{robot.id} has no motor-current constants (torque constant, gear ratio) to simulate "
+                             "currents with; give tau_* columns")
+    return dataclasses.replace(robot, sensing=dataclasses.replace(robot.sensing, mode=want))
 
 
 def estimate_noise(residual: np.ndarray, episode_rows: list[np.ndarray]) -> np.ndarray:

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from service.diagnosis.candidates import IDENTIFIABLE_FRACTION, Candidate
-from service.diagnosis.data import Prepared, time_derivative
+from service.diagnosis.data import DiagnosisError, Prepared, time_derivative, twin_robot
 from service.diagnosis.fit import CVResult, Grams, bootstrap, ridge, solve
 from service.sim.engine import simulate
 
@@ -97,6 +97,9 @@ class Twin:
         self.prep = prep
         self.own_nominal = prep.nominal_tau / prep.factor
         self.calls = 0
+        # The twin measures in the recording's channel (a torque recording of a motor-current robot is
+        # re-simulated in torques), whatever the robot's default sensing.
+        self.robot = twin_robot(prep.robot, prep.kind)
 
     def effects(self, terms: list[Term]) -> list[Any]:
         out = [t.cand.to_effect(t.theta, t.gridvals) for t in terms]
@@ -120,11 +123,14 @@ class Twin:
         else:
             self.calls += 1
             F = prep.wrench if wrench else np.zeros_like(prep.wrench)
-            rec = simulate(prep.robot, q, t=prep.t, episode=prep.episode, qd=None if prep.static else qd,
+            rec = simulate(self.robot, q, t=prep.t, episode=prep.episode, qd=None if prep.static else qd,
                            qdd=None if prep.static else prep.qdd, static=prep.static, gravity=prep.gravity,
                            payload_mass=prep.load_mass, payload_com=prep.load_com, wrench=F, effects=effects,
                            workers=None if prep.n >= 50_000 else 1)
-            out = np.asarray(rec.cur if prep.kind == "cur" else rec.tau, float)
+            chan = rec.cur if prep.kind == "cur" else rec.tau
+            if chan is None:  # a guard: twin_robot makes the twin measure the recording's channel
+                raise DiagnosisError(f"the twin of {prep.robot.id} gives no {prep.kind}_* channel")
+            out = np.asarray(chan, float)
         for t in terms:
             if t.cand.direct is not None:
                 out = out + t.cand.direct(t.theta, t.gridvals)

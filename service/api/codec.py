@@ -13,7 +13,6 @@ of those tokens is then refused with the field that holds them (NonFiniteInput),
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -23,6 +22,14 @@ import numpy as np
 import orjson
 
 from service.api.errors import BatchTooLarge, InvalidField, InvalidJson, JointOutOfLimits
+from service.api.validate import (
+    Bound,
+    ChannelBounds,
+    check_list_types,
+    check_magnitude,
+    check_scalar_type,
+    check_vector,
+)
 from service.errors import JointCountMismatch, NonFiniteInput, ShapeError
 from service.estimators.base import FLAG_NAMES, FLAG_NEAR_SINGULAR, JointInputs, WrenchEstimate
 from service.estimators.contact import ContactAnswer, ContactSpec
@@ -83,26 +90,35 @@ def dumps_msgpack(obj: Any) -> bytes:
 
 # --- arrays ---------------------------------------------------------------------------------------------------------
 def _numbers(value: Any, what: str) -> np.ndarray:
-    """A nested list of numbers as float64; strings, nulls, booleans, ragged rows are refused by name."""
+    """A nested list of numbers as float64; strings, nulls, booleans, big integers, ragged rows refused by name.
+
+    The element checks are service.api.validate's, the same the streams apply to one sample.
+    """
+    if isinstance(value, np.ndarray):  # gRPC: already doubles
+        return value.astype(np.float64, copy=False)
     if isinstance(value, str | bytes | Mapping):
         raise InvalidField(what, f"expected numbers, got {type(value).__name__}")
+    if type(value) is list:
+        check_list_types(value, what)
+    else:
+        check_scalar_type(value, what)
     try:
-        arr = np.asarray(value)
+        arr = np.asarray(value, dtype=np.float64)
     except (ValueError, TypeError):
         raise InvalidField(what, "rows of different lengths") from None
-    if arr.dtype.kind not in "fiu":
-        raise InvalidField(what, "expected numbers (no strings, nulls or booleans)")
-    return arr.astype(np.float64, copy=False)
+    return arr
 
 
-def _check_finite(arr: np.ndarray, what: str) -> None:
+def _check_finite(arr: np.ndarray, what: str, bound: Bound | None = None) -> None:
     if not np.isfinite(arr).all():
         bad = ~np.isfinite(arr)
         index = int(np.argmax(bad.reshape(bad.shape[0], -1).any(axis=1))) if arr.ndim > 1 else None
         raise NonFiniteInput(what, index)
+    if bound is not None:
+        check_magnitude(arr, what, bound)
 
 
-def joint_batch(value: Any, dof: int, what: str) -> tuple[np.ndarray, bool]:
+def joint_batch(value: Any, dof: int, what: str, bound: Bound | None = None) -> tuple[np.ndarray, bool]:
     """([N, dof] float64, whether the input was one sample) with the length and finiteness checked."""
     arr = _numbers(value, what)
     single = arr.ndim == 1
@@ -114,31 +130,35 @@ def joint_batch(value: Any, dof: int, what: str) -> tuple[np.ndarray, bool]:
         raise JointCountMismatch(what, dof, arr.shape[1])
     if arr.shape[0] == 0:
         raise ShapeError(what, f"[N, {dof}] with N >= 1", arr.shape)
-    _check_finite(arr, what)
+    _check_finite(arr, what, bound)
     return arr, single
 
 
-def vector_batch(value: Any, n: int, width: int, what: str) -> np.ndarray:
-    """[width] broadcast to [n, width], or [n, width]; finite values only."""
+def vector_batch(value: Any, n: int, width: int, what: str, bound: Bound | None = None) -> np.ndarray:
+    """[width] broadcast to [n, width], or [n, width]; finite values within `bound` only."""
     arr = _numbers(value, what)
     if arr.ndim == 1:
         if arr.shape[0] != width:
             raise ShapeError(what, f"[{width}] or [N, {width}]", arr.shape)
-        _check_finite(arr, what)
+        _check_finite(arr, what, bound)
         return np.broadcast_to(arr, (n, width))
     if arr.shape != (n, width):
         raise ShapeError(what, f"[{width}] or [{n}, {width}]", arr.shape)
-    _check_finite(arr, what)
+    _check_finite(arr, what, bound)
     return arr
 
 
-def scalar_batch(value: Any, n: int, what: str, minimum: float | None = None) -> np.ndarray:
+def scalar_batch(value: Any, n: int, what: str, minimum: float | None = None,
+                 bound: Bound | None = None) -> np.ndarray:
     arr = _numbers(value, what)
     if arr.ndim == 0:
+        _check_finite(arr[None], what, None)
+        if bound is not None:
+            check_magnitude(arr, what, bound)
         arr = np.full(n, float(arr))
     elif arr.shape != (n,):
         raise ShapeError(what, f"a number or [{n}]", arr.shape)
-    _check_finite(arr, what)
+    _check_finite(arr, what, bound)
     if minimum is not None and np.any(arr < minimum):
         raise InvalidField(what, f"must be >= {minimum:g}")
     return arr
@@ -146,16 +166,24 @@ def scalar_batch(value: Any, n: int, what: str, minimum: float | None = None) ->
 
 @dataclass(frozen=True)
 class RobotLimits:
-    """What the wire checks need of a robot, computed once: its joint count, names and limits (± 1e-9)."""
+    """What the wire checks need of a robot, computed once: joint count, names, limits (± 1e-9), bounds.
+
+    `bounds`: the magnitude bound of every channel (service.api.validate.ChannelBounds).
+    """
 
     dof: int
     lower: np.ndarray
     upper: np.ndarray
     joint_names: tuple[str, ...]
+    bounds: ChannelBounds | None = None
 
     @staticmethod
     def of(robot: Robot) -> RobotLimits:
-        return RobotLimits(robot.dof, robot.lower - 1e-9, robot.upper + 1e-9, robot.joint_names)
+        return RobotLimits(robot.dof, robot.lower - 1e-9, robot.upper + 1e-9, robot.joint_names,
+                           ChannelBounds.of(robot))
+
+    def bound(self, channel: str) -> Bound | None:
+        return None if self.bounds is None else self.bounds.bounds.get(channel)
 
     def outside(self, q: np.ndarray) -> np.ndarray:
         """Boolean mask [N] of samples with a joint outside its limits."""
@@ -238,7 +266,7 @@ def channel_spec(bundle: Any) -> ChannelSpec:
     return ChannelSpec(required=("q",), one_of=("tau", "cur"), widths=widths, min_widths={}, needs_q=True)
 
 
-def sensor_batch(value: Any, n: int | None, what: str, spec: ChannelSpec) -> np.ndarray:
+def sensor_batch(value: Any, n: int | None, what: str, spec: ChannelSpec, bound: Bound | None = None) -> np.ndarray:
     """A sensor channel ([k] for one sample or [N, k]) as [N, k], its length checked against `spec`.
 
     `n` None: the channel fixes the number of samples (a request without q); else a [k] vector is broadcast to
@@ -249,14 +277,14 @@ def sensor_batch(value: Any, n: int | None, what: str, spec: ChannelSpec) -> np.
         spec.check_width(what, arr.shape[0])
         if n is not None and n != 1 and what != "ft":
             raise ShapeError(what, f"[{n}, {arr.shape[0]}] (one row per sample)", arr.shape)
-        _check_finite(arr, what)
+        _check_finite(arr, what, bound)
         return np.broadcast_to(arr, (n or 1, arr.shape[0]))
     if arr.ndim != 2 or arr.shape[0] == 0:
         raise ShapeError(what, "[k] or [N, k]", arr.shape)
     spec.check_width(what, arr.shape[1])
     if n is not None and arr.shape[0] != n:
         raise ShapeError(what, f"[{n}, {arr.shape[1]}] (as many samples as q)", arr.shape)
-    _check_finite(arr, what)
+    _check_finite(arr, what, bound)
     return arr
 
 
@@ -293,11 +321,11 @@ def parse_request(body: Any, limits: RobotLimits, policy: str, max_batch: int,
     dof = limits.dof
     sensors: dict[str, np.ndarray | None] = dict.fromkeys(SENSOR_FIELDS)
     if body.get("q") is not None:
-        q, single = joint_batch(body["q"], dof, "q")
+        q, single = joint_batch(body["q"], dof, "q", limits.bound("q"))
         n = q.shape[0]
     else:  # a model that does not read q (spec.needs_q false): the samples are counted by its first channel
         first = spec.required[0]
-        arr = sensor_batch(body[first], None, first, spec)
+        arr = sensor_batch(body[first], None, first, spec, limits.bound(first))
         sensors[first] = arr
         n = arr.shape[0]
         single = _numbers(body[first], first).ndim == 1
@@ -310,13 +338,13 @@ def parse_request(body: Any, limits: RobotLimits, policy: str, max_batch: int,
         if value is None:
             joints[name] = None
             continue
-        arr, _ = joint_batch(value, dof, name)
+        arr, _ = joint_batch(value, dof, name, limits.bound(name))
         if arr.shape[0] != n:
             raise ShapeError(name, f"[{n}, {dof}] (as many samples as q)", arr.shape)
         joints[name] = arr
     for name in SENSOR_FIELDS:
         if sensors[name] is None and body.get(name) is not None:
-            sensors[name] = sensor_batch(body[name], n, name, spec)
+            sensors[name] = sensor_batch(body[name], n, name, spec, limits.bound(name))
     ft = sensors["ft"]
     if legacy or spec.one_of:
         if joints["tau"] is None and joints["cur"] is None and ft is None:
@@ -325,15 +353,15 @@ def parse_request(body: Any, limits: RobotLimits, policy: str, max_batch: int,
     tau = joints["tau"]  # estimators turn cur into torque themselves (JointInputs.joint_torque)
     g = body.get("g")
     gravity = (np.broadcast_to(STANDARD_GRAVITY, (n, 3)) if g is None
-               else vector_batch(g, n, 3, "g"))
+               else vector_batch(g, n, 3, "g", limits.bound("g")))
     lm = body.get("load_mass")
-    load_mass = None if lm is None else scalar_batch(lm, n, "load_mass", minimum=0.0)
+    load_mass = None if lm is None else scalar_batch(lm, n, "load_mass", minimum=0.0, bound=limits.bound("load_mass"))
     lc = body.get("load_com")
-    load_com = None if lc is None else vector_batch(lc, n, 3, "load_com")
+    load_com = None if lc is None else vector_batch(lc, n, 3, "load_com", limits.bound("load_com"))
     fp = body.get("fap")
-    fap = None if fp is None else vector_batch(fp, n, 3, "fap")
+    fap = None if fp is None else vector_batch(fp, n, 3, "fap", limits.bound("fap"))
     tt = body.get("t")
-    t = None if tt is None else scalar_batch(tt, n, "t")
+    t = None if tt is None else scalar_batch(tt, n, "t", bound=limits.bound("t"))
     outside = limits.outside(q) if body.get("q") is not None else np.zeros(n, dtype=bool)
     if outside.any() and policy == "refuse":
         raise limits.refuse(q, outside)
@@ -444,20 +472,14 @@ def estimate_answer(est: WrenchEstimate, flags: np.ndarray, *, robot: str, versi
     return answer
 
 
-def finite_list(values: Any, n: int, what: str) -> list[float]:
-    """A sample's vector as given (a list of n numbers), checked cheaply: length, numbers, finiteness."""
-    if not isinstance(values, list):
-        raise InvalidField(what, f"expected a list of {n} numbers, got {type(values).__name__}")
-    if len(values) != n:
+def finite_list(values: Any, n: int, what: str, bound: Bound | None = None) -> list[float]:
+    """A sample's vector as given (a list of n numbers), checked cheaply: types, length, finiteness, magnitude.
+
+    The checks of service.api.validate.check_vector, with the joint-count error of the HTTP path.
+    """
+    def length_error(got: int) -> None:
         if n == 3:
-            raise ShapeError(what, "[3]", (len(values),))
-        raise JointCountMismatch(what, n, len(values))
-    try:
-        total = math.fsum(values)
-    except TypeError:
-        raise InvalidField(what, "expected numbers (no strings, nulls or lists)") from None
-    except (OverflowError, ValueError):
-        raise NonFiniteInput(what) from None
-    if not math.isfinite(total):
-        raise NonFiniteInput(what)
-    return values
+            raise ShapeError(what, "[3]", (got,))
+        raise JointCountMismatch(what, n, got)
+
+    return check_vector(values, n, what, bound, length_error)

@@ -37,6 +37,7 @@ from service.api.proto import wrench_pb2_grpc as pb_grpc
 from service.api.realtime import CONTROL, ERROR, SAMPLE, Realtime, error_frame
 from service.api.routes import contact_batch, estimate_batch
 from service.api.session import StreamSession
+from service.api.validate import check_estimate
 from service.errors import JointCountMismatch, ShapeError, WrenchError
 
 log = logging.getLogger("wrench.api")
@@ -105,6 +106,7 @@ class WrenchServicer(pb_grpc.WrenchServicer):
             contact = None
             if spec is not None:
                 contact = await contact_batch(bundle, est, parsed.inputs.q, spec, state.settings.batch_chunk)
+            check_estimate(est, contact, parsed.single)
         except WrenchError as exc:
             state.metrics.errors.labels(reason(exc)).inc()
             await context.abort(status_of(exc), str(exc), trailing_metadata=(("error", reason(exc)),))

@@ -39,6 +39,7 @@ from service.api.schemas import (
 from service.api.state import estimate_locked
 from service.errors import WrenchError
 from service.estimators.base import JointInputs, WrenchEstimate
+from service.api.validate import check_estimate
 from service.estimators.contact import ContactAnswer, ContactSpec
 from service.estimators.jacobian import WEAK_DIRECTION_RATIO
 
@@ -158,6 +159,7 @@ def _estimate_now(state: Any, robot: str, bundle: Any, estimator_bundle: Any, ob
                 metrics.stage_seconds.labels(stage, robot, kind).observe(seconds)
     metrics.stage_seconds.labels("parse", robot, kind).observe(t1 - t0)
     metrics.stage_seconds.labels("estimate", robot, kind).observe(t2 - t1)
+    check_estimate(est, contact, parsed.single)  # NaN/Inf out of the solve: a 422 naming it, never a success
     metrics.stage_seconds.labels("serialise", robot, kind).observe(t3 - t2)
     metrics.request_seconds.labels(robot, kind).observe(t3 - t0)
     metrics.estimates.labels(robot, kind, "http").inc(est.n_samples)

@@ -45,6 +45,7 @@ from service.api.codec import (
     request_contact,
 )
 from service.api.errors import InvalidField, ProtocolError
+from service.api.validate import Bound, check_estimate_row, check_list_types, check_number
 from service.errors import WrenchError
 from service.estimators.base import FLAG_WARMING_UP, JointInputs
 from service.physics.core import STANDARD_GRAVITY
@@ -101,20 +102,18 @@ def _row_view(est: Any, row: int) -> Any:
     return est if est.n_samples == 1 else _RowView(est, row)
 
 
-def _vec3(value: Any, what: str) -> np.ndarray:
-    return np.array([finite_list(value, 3, what)], dtype=np.float64)
+def _vec3(value: Any, what: str, bound: Bound | None = None) -> np.ndarray:
+    return np.array([finite_list(value, 3, what, bound)], dtype=np.float64)
 
 
-def _mass(value: Any, what: str = "load_mass") -> np.ndarray:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise InvalidField(what, "expected a number (kg)")
-    if not math.isfinite(value):
-        from service.errors import NonFiniteInput
-
-        raise NonFiniteInput(what)
-    if value < 0:
+def _mass(value: Any, what: str = "load_mass", bound: Bound | None = None) -> np.ndarray:
+    """A load mass (kg): the number checks of every transport (service.api.validate), then >= 0."""
+    mass = check_number(value, what, None)
+    if mass < 0:
         raise InvalidField(what, "must be >= 0")
-    return np.array([float(value)])
+    if bound is not None:
+        check_number(mass, what, bound)
+    return np.array([mass])
 
 
 class StreamSession:
@@ -196,10 +195,12 @@ class StreamSession:
         self.channels = tuple(dict.fromkeys(channels))
         self.has_q = "q" in self.channels
         self.allowed = frozenset({"type", "seq", "t", *self.channels})
-        self.gravity = (np.array([STANDARD_GRAVITY]) if hello.get("g") is None else _vec3(hello["g"], "g"))
+        self.gravity = (np.array([STANDARD_GRAVITY]) if hello.get("g") is None
+                        else _vec3(hello["g"], "g", self.limits.bound("g")))
         self.load_mass: np.ndarray | None = None
         self.load_com: np.ndarray | None = None
-        self.fap: np.ndarray | None = None if hello.get("fap") is None else _vec3(hello["fap"], "fap")
+        self.fap: np.ndarray | None = None if hello.get("fap") is None else _vec3(hello["fap"], "fap",
+                                                                                       self.limits.bound("fap"))
         payload = hello.get("payload")
         if payload is not None:
             self._set_payload(payload, "payload.")
@@ -232,7 +233,8 @@ class StreamSession:
         # 4: a sensor vector (ft, tendon_pos, tendon_tension) of the length the bundle needs
         kinds = {"q": 0, "qd": 0, "tau": 0, "cur": 0, "qdd": 3, "load_mass": 2, "ft": 4, "tendon_pos": 4,
                  "tendon_tension": 4}
-        self._channel_kinds = tuple((c, kinds.get(c, 1)) for c in self.channels)
+        self._channel_kinds = tuple((c, kinds.get(c, 1), self.limits.bound(c)) for c in self.channels)
+        self._t_bound = self.limits.bound("t")
         self._zero_q = None if self.has_q else np.zeros((1, self.dof))  # never read by a model without q
         self._refresh_fields()
         # Stateless estimators: samples of concurrent sessions on this bundle may be estimated together.
@@ -302,9 +304,11 @@ class StreamSession:
         unknown = msg.keys() - {"type", "load_mass", "load_com", "fap"}
         if unknown:
             raise InvalidField(prefix + sorted(unknown)[0], "unknown payload field; known: load_mass, load_com, fap")
-        mass = None if msg.get("load_mass") is None else _mass(msg["load_mass"], prefix + "load_mass")
-        com = None if msg.get("load_com") is None else _vec3(msg["load_com"], prefix + "load_com")
-        fap = None if msg.get("fap") is None else _vec3(msg["fap"], prefix + "fap")
+        bound = self.limits.bound
+        mass = (None if msg.get("load_mass") is None
+                else _mass(msg["load_mass"], prefix + "load_mass", bound("load_mass")))
+        com = None if msg.get("load_com") is None else _vec3(msg["load_com"], prefix + "load_com", bound("load_com"))
+        fap = None if msg.get("fap") is None else _vec3(msg["fap"], prefix + "fap", bound("fap"))
         if "load_mass" in msg:
             self.load_mass = mass
         if "load_com" in msg:
@@ -415,24 +419,24 @@ class StreamSession:
         if seq is not None and type(seq) is not int:
             raise InvalidField("seq", "expected an integer")
         t = msg.get("t")
-        if t is not None and (type(t) not in (int, float) or not math.isfinite(t)):
-            raise InvalidField("t", "expected a finite number of seconds")
+        if t is not None:
+            check_number(t, "t", self._t_bound)
         dof = self.dof
         fields = self._fields.copy()
-        for name, kind in self._channel_kinds:
+        for name, kind, bound in self._channel_kinds:
             value = msg.get(name)
             if value is None:
                 raise InvalidField(name, f"missing: this session's samples carry {', '.join(self.channels)}")
             if kind == 0:
-                fields[name] = np.array([finite_list(value, dof, name)])
+                fields[name] = np.array([finite_list(value, dof, name, bound)])
             elif kind == 1:
-                fields[name if name != "g" else "gravity"] = _vec3(value, name)
+                fields[name if name != "g" else "gravity"] = _vec3(value, name, bound)
             elif kind == 2:
-                fields[name] = _mass(value)
+                fields[name] = _mass(value, name, bound)
             elif kind == 4:
-                fields[name] = self._sensor(value, name)
+                fields[name] = self._sensor(value, name, bound)
             else:
-                finite_list(value, dof, name)
+                finite_list(value, dof, name, bound)
         flags = 0
         if self._zero_q is not None:
             fields["q"] = self._zero_q
@@ -472,12 +476,13 @@ class StreamSession:
         self.derive_warm += 1
         return FLAG_WARMING_UP if self.derive_warm <= self.derive_settle else 0
 
-    def _sensor(self, value: Any, name: str) -> np.ndarray:
+    def _sensor(self, value: Any, name: str, bound: Bound | None = None) -> np.ndarray:
         """A sensor vector of one sample ([k] numbers, finite, of the length the bundle needs) as [1, k]."""
         if not isinstance(value, list):
             raise InvalidField(name, f"expected a list of numbers, got {type(value).__name__}")
+        check_list_types(value, name)
         self.spec.check_width(name, len(value))
-        return np.array([finite_list(value, len(value), name)], dtype=np.float64)
+        return np.array([finite_list(value, len(value), name, bound)], dtype=np.float64)
 
     def finish(self, prepared: tuple[JointInputs, int, Any, Any], est: Any, row: int, t_recv: float, t1: float,
                t2: float) -> dict[str, Any]:
@@ -492,6 +497,7 @@ class StreamSession:
             raw = contact.values[0]
         else:
             raw = est.wrench[row]
+        check_estimate_row(est, row, contact)  # a NaN/Inf answer is this sample's error frame, not a success
         if self.offset.shape != raw.shape:
             self.offset = np.zeros(raw.shape)
         # Tare / drift reference (the API's own filter stage); a component without a value keeps its reference.

@@ -132,7 +132,7 @@ def test_drift_tracking_follows_a_slow_residual(client):
     ({"seq": 5, "q": Q}, "invalid_field", "tau: missing: this session's samples carry q, tau"),
     ({"seq": 5, "q": Q, "tau": TAU, "qd": Q}, "invalid_field",
      "qd: not a channel of this session (q, tau); declare it in the hello"),
-    ({"seq": 5, "q": ["x"] * 7, "tau": TAU}, "invalid_field", "q: expected numbers (no strings, nulls or lists)"),
+    ({"seq": 5, "q": ["x"] * 7, "tau": TAU}, "invalid_field", "q: expected numbers (no strings, nulls or booleans)"),
     ({"seq": "5", "q": Q, "tau": TAU}, "invalid_field", "seq: expected an integer"),
     ({"type": "warp"}, "protocol_error",
      "unknown message type 'warp'; known: sample (no type), payload, tare, drift, reset"),

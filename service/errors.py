@@ -6,6 +6,17 @@ onto HTTP status codes in a single handler, so nothing below `service.api` knows
 
 from __future__ import annotations
 
+#: Characters of user input an error message echoes (escaped, see `short`): a 60k-character name is not repeated.
+ECHO_CHARS = 48
+
+
+def short(text: object, limit: int = ECHO_CHARS) -> str:
+    """`text` escaped as repr does, cut to `limit` characters with its full length said when longer."""
+    s = text if isinstance(text, str) else str(text)
+    if len(s) <= limit:
+        return repr(s)
+    return f"{s[:limit]!r}... ({len(s)} characters)"
+
 
 class WrenchError(Exception):
     """Base of every error this project raises on purpose."""
@@ -21,7 +32,7 @@ class UnknownRobot(WrenchError):
         self.robot = robot
         self.available = list(available)
         super().__init__(
-            f"unknown robot {robot!r}: use one of {', '.join(self.available)}, "
+            f"unknown robot {short(robot)}: use one of {', '.join(self.available)}, "
             "or a path to a robot description (.urdf with a .yaml beside it, or a DH .yaml)"
         )
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import re
 
-from service.errors import WrenchError
+from service.errors import ECHO_CHARS, WrenchError, short
 
 
 class BodyTooLarge(WrenchError):
@@ -27,7 +27,8 @@ class InvalidField(WrenchError):
 
     def __init__(self, field: str, problem: str):
         self.field = field
-        super().__init__(f"{field}: {problem}")
+        shown = field if len(field) <= ECHO_CHARS and field.isprintable() else short(field)  # a client's key
+        super().__init__(f"{shown}: {problem}")
 
 
 class BatchTooLarge(WrenchError):

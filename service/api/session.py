@@ -46,7 +46,7 @@ from service.api.codec import (
 )
 from service.api.errors import InvalidField, ProtocolError
 from service.api.validate import Bound, check_estimate_row, check_list_types, check_number
-from service.errors import WrenchError
+from service.errors import WrenchError, short
 from service.estimators.base import FLAG_WARMING_UP, JointInputs
 from service.physics.core import STANDARD_GRAVITY
 
@@ -124,7 +124,7 @@ class StreamSession:
             raise ProtocolError("the first message must be a hello object: {\"type\": \"hello\", ...}")
         kind_field = hello.get("type", "hello")
         if kind_field != "hello":
-            raise ProtocolError(f"the first message must be a hello, got type {kind_field!r}")
+            raise ProtocolError(f"the first message must be a hello, got type {short(kind_field)}")
         unknown = hello.keys() - HELLO_FIELDS
         if unknown:
             raise InvalidField(sorted(unknown)[0], f"unknown hello field; known: {', '.join(sorted(HELLO_FIELDS))}")
@@ -176,7 +176,8 @@ class StreamSession:
             raise InvalidField("channels", "expected a list of channel names")
         bad = [c for c in channels if c not in SAMPLE_CHANNELS]
         if bad:
-            raise InvalidField("channels", f"unknown channel {bad[0]!r}; known: {', '.join(sorted(SAMPLE_CHANNELS))}")
+            raise InvalidField("channels", f"unknown channel {short(bad[0])}; known: "
+                                           f"{', '.join(sorted(SAMPLE_CHANNELS))}")
         robot = self.bundle.robot
         has = {"ft": bool(getattr(robot, "has_ft_sensor", False)) or "ft" in spec.required,
                "tendon_pos": bool(getattr(robot, "n_tendons", 0)) or "tendon_pos" in spec.required,
@@ -355,7 +356,7 @@ class StreamSession:
             self.last_raw = None
             self.last_t = None
         else:
-            raise ProtocolError(f"unknown message type {kind!r}; known: sample (no type), payload, tare, drift, "
+            raise ProtocolError(f"unknown message type {short(kind)}; known: sample (no type), payload, tare, drift, "
                                 "reset")
         return {"type": "ack", "control": kind, "tared": self.tared or self.tare_pending,
                 "drift_tracking": self.drift, "offset": self.offset.tolist(), "payload": self._payload_dict(),

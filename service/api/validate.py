@@ -54,19 +54,9 @@ from service.errors import NonFiniteInput, ShapeError, WrenchError
 INT64_MIN, INT64_MAX = -(1 << 63), (1 << 63) - 1
 BOUND_FACTOR = 10.0
 STANDARD_G = 9.80665
-#: Characters of user input an error message may echo (escaped).
-ECHO_CHARS = 48
 _NOT_NUMBERS = "expected numbers (no strings, nulls or booleans)"
 _BOOLEAN = "expected numbers, got a boolean (true/false is not a number here)"
 _BIG_INT = "integer outside the signed 64-bit range; send the value as a float"
-
-
-def short(text: Any, limit: int = ECHO_CHARS) -> str:
-    """At most `limit` characters of `text`, escaped (repr of a str), with the full length when cut."""
-    s = text if isinstance(text, str) else str(text)
-    if len(s) <= limit:
-        return repr(s)
-    return f"{s[:limit]!r}... ({len(s)} characters)"
 
 
 class ValueOutOfRange(WrenchError):

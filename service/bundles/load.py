@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 from pydantic import ValidationError
 
 from service.bundles.manifest import MANIFEST, Manifest, sha256_file
-from service.errors import WrenchError
+from service.errors import WrenchError, short
 
 if TYPE_CHECKING:
     from service.estimators.base import Estimator, EstimatorSession, JointInputs, WrenchEstimate
@@ -65,11 +65,12 @@ class BundleNotFound(WrenchError):
         self.version = version
         self.available = list(available)
         if what == "robot":
-            msg = (f"no model bundles for robot {robot!r} in the registry; robots with bundles: "
+            msg = (f"no model bundles for robot {short(robot)} in the registry; robots with bundles: "
                    f"{', '.join(self.available) or 'none'} (check the robot id or the --registry / WRENCH_REGISTRY "
                    "directory)")
         else:
-            msg = (f"robot {robot!r} has no model version {version!r}; versions: {', '.join(self.available) or 'none'}"
+            msg = (f"robot {short(robot)} has no model version {short(version)}; versions: "
+                   f"{', '.join(self.available) or 'none'}"
                    " (omit the version for the active one)")
         super().__init__(msg)
 

@@ -41,7 +41,7 @@ from typing import IO
 
 from service.bundles.load import BundleNotFound, BundleVerificationError, LoadedBundle, load_bundle, read_manifest
 from service.bundles.manifest import MANIFEST
-from service.errors import WrenchError
+from service.errors import WrenchError, short
 
 ACTIVE = "ACTIVE"
 HISTORY = "ACTIVE.history"
@@ -53,6 +53,9 @@ EMBEDDED_ROOT = Path(__file__).resolve().parent.parent.parent / "models"
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 DEFAULT_MAX_UPLOAD_BYTES = 64 << 20
 DEFAULT_MAX_MEMBERS = 256
+#: Longest file name (bytes, one path component) and path (characters) an upload may hold.
+MAX_MEMBER_NAME = 128
+MAX_MEMBER_PATH = 512
 
 
 # --- errors ---------------------------------------------------------------------------------------------------
@@ -60,6 +63,12 @@ class RegistryError(WrenchError):
     """A registry operation was refused: the message says why and what to do."""
 
     http_status = 409
+
+
+class InvalidName(RegistryError):
+    """A robot or version name that cannot name anything in the registry (a path, a too-long name)."""
+
+    http_status = 422
 
 
 class RegistryWritesDisabled(RegistryError):
@@ -131,7 +140,7 @@ def natural_key(name: str) -> tuple[object, ...]:
 
 def check_name(what: str, name: str) -> str:
     if not isinstance(name, str) or not _NAME.match(name) or ".." in name:
-        raise RegistryError(f"{what} name {name!r} is not allowed: use letters, digits, '.', '_' or '-' "
+        raise InvalidName(f"{what} name {short(name)} is not allowed: use letters, digits, '.', '_' or '-' "
                             "(at most 64, starting with a letter or digit, no '..')")
     return name
 
@@ -218,6 +227,42 @@ class Registry:
         self._snapshot = _Snapshot({}, {})
         self._lock = threading.RLock()  # serialises loads, swaps and writes; readers never take it
         self._validity: dict[str, tuple[object, VersionInfo]] = {}
+        if self._token is not None:
+            self.clean_staging()
+
+    def clean_staging(self) -> list[Path]:
+        """Remove what interrupted writes left (at start-up); returns what was removed.
+
+        `.upload-*` staging directories, and robot directories left with nothing but a `.lock`. Each is removed
+        under the lock its writer would hold, taken without waiting: a write in progress in another process keeps
+        its staging.
+        """
+        removed: list[Path] = []
+        dirs = [self.root] + [p for p in self.root.iterdir() if p.is_dir() and not p.is_symlink()
+                              and not p.name.startswith(".")]
+        for d in dirs:
+            stale = [p for p in d.glob(".upload-*") if p.is_dir() and not p.is_symlink()]
+            leftover = {p.name for p in d.iterdir()} - {p.name for p in stale}
+            only_lock = d != self.root and leftover <= {".lock"}
+            if not stale and not (only_lock and leftover):
+                continue
+            try:
+                with open(d / ".lock", "a+b") as fh:
+                    try:
+                        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    except OSError:
+                        continue  # a writer holds it: its staging is live
+                    for p in stale:
+                        shutil.rmtree(p, ignore_errors=True)
+                        removed.append(p)
+                    if only_lock:
+                        (d / ".lock").unlink(missing_ok=True)
+                        with contextlib.suppress(OSError):
+                            d.rmdir()
+                            removed.append(d)
+            except OSError:  # a read-only registry: nothing to clean there
+                continue
+        return removed
 
     @classmethod
     def from_env(cls, cli_value: str | Path | None = None, token: str | None = None, **kwargs: int) -> Registry:
@@ -461,12 +506,15 @@ class Registry:
             raise RegistryTokenInvalid()
 
     @contextlib.contextmanager
-    def _write_lock(self, robot: str) -> Iterator[None]:
-        """Serialise writes in this process (RLock) and across processes (flock on <robot>/.lock)."""
+    def _write_lock(self, robot: str | None) -> Iterator[None]:
+        """Serialise writes in this process (RLock) and across processes (flock on <robot>/.lock).
+
+        `robot` None: the registry's own <root>/.lock, for a robot without a directory yet (none is made for a
+        write that may fail).
+        """
         with self._lock:
-            d = self.root / robot
+            d = self.root / robot if robot is not None else self.root
             try:
-                d.mkdir(parents=True, exist_ok=True)
                 fh = open(d / ".lock", "a+b")  # noqa: SIM115 - closed below
             except OSError as exc:
                 raise RegistryError(f"registry directory {d} is not writable ({exc.strerror}); a read-only "
@@ -521,6 +569,7 @@ class Registry:
         self._authorize(token)
         check_name("robot", robot)
         check_name("version", version)
+        self._robot_dir(robot)  # an unknown robot: 404, and no directory made for it
         with self._write_lock(robot):
             current = self._current_or_none(robot)
             bundle_entry = self._entry(robot, version)
@@ -534,6 +583,7 @@ class Registry:
         """Go back to the version that was active before the current one (ACTIVE.history)."""
         self._authorize(token)
         check_name("robot", robot)
+        self._robot_dir(robot)  # an unknown robot: 404, and no directory made for it
         with self._write_lock(robot):
             current = self._current_or_none(robot)
             if current is None:
@@ -583,8 +633,12 @@ class Registry:
             raise UploadRefused(robot, version, f"version {version} already exists (versions are immutable; "
                                                 "upload under a new version name)", status=409)
         robot_dir = self.root / robot
-        with self._write_lock(robot):
-            staging = robot_dir / f".upload-{version}-{uuid.uuid4().hex[:8]}"
+        # A robot's first version is staged at the registry's top level: its directory appears only with it.
+        new_robot = not robot_dir.is_dir()
+        with self._write_lock(None if new_robot else robot):
+            parent = self.root if new_robot else robot_dir
+            label = f"{robot}-{version}" if new_robot else version
+            staging = parent / f".upload-{label}-{uuid.uuid4().hex[:8]}"
             try:
                 staging.mkdir()
                 self._unpack(robot, version, data, staging)
@@ -602,6 +656,8 @@ class Registry:
                 target = robot_dir / version
                 if target.exists():
                     raise UploadRefused(robot, version, f"version {version} already exists", status=409)
+                if new_robot:
+                    robot_dir.mkdir(exist_ok=True)
                 os.rename(bundle_dir, target)
             finally:
                 shutil.rmtree(staging, ignore_errors=True)
@@ -619,8 +675,11 @@ class Registry:
         p = PurePosixPath(clean)
         if (not clean or "\\" in clean or "\x00" in clean or p.is_absolute()
                 or any(part in ("..", "") for part in p.parts)):
-            raise UploadRefused(robot, version, f"unsafe path {name!r} in the archive (absolute paths, '..' and "
-                                                "backslashes are not allowed)")
+            raise UploadRefused(robot, version, f"unsafe path {short(name)} in the archive (absolute paths, '..' "
+                                                "and backslashes are not allowed)")
+        if len(clean) > MAX_MEMBER_PATH or any(len(part.encode()) > MAX_MEMBER_NAME for part in p.parts):
+            raise UploadRefused(robot, version, f"file name {short(name)} is too long (at most {MAX_MEMBER_NAME} "
+                                                f"bytes a name, {MAX_MEMBER_PATH} characters a path)")
         return PurePosixPath(*[part for part in p.parts if part != "."])
 
     def _unpack(self, robot: str, version: str, data: object, dest: Path) -> None:
@@ -638,9 +697,14 @@ class Registry:
         def write(rel: PurePosixPath, chunks: Iterator[bytes]) -> None:
             out = dest.joinpath(*rel.parts)
             if out.exists():
-                raise UploadRefused(robot, version, f"{rel} appears twice in the upload")
-            out.parent.mkdir(parents=True, exist_ok=True)
-            with open(out, "xb") as fh:
+                raise UploadRefused(robot, version, f"{short(str(rel))} appears twice in the upload")
+            try:
+                out.parent.mkdir(parents=True, exist_ok=True)
+                fh = open(out, "xb")  # noqa: SIM115 - closed below
+            except OSError as exc:  # `a` and `a/b` (a file where a folder is needed), a name the disk refuses
+                raise UploadRefused(robot, version, f"cannot write {short(str(rel))}: {exc.strerror or exc} "
+                                                    "(one name used as a file and as a folder?)") from None
+            with fh:
                 for chunk in chunks:
                     budget[0] -= len(chunk)
                     if budget[0] < 0:

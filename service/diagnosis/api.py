@@ -23,6 +23,7 @@ from service.diagnosis.candidates import IDENTIFIABLE_FRACTION, Pool, build_cand
 from service.diagnosis.data import DiagnosisError, Prepared, prepare
 from service.diagnosis.fit import Grams
 from service.diagnosis.selection import MIN_GAIN, MIN_T, Selection, Selector, Term
+from service.diagnosis.shape import joint_shapes, widen
 from service.diagnosis.shrink import WrenchCheck, residual_rms, sensing_gain
 from service.recordings import Recording
 from service.robots.robot import Robot
@@ -147,6 +148,8 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
     sel = _confirm(selector, sel, prep)
     t0 = lap("selection", t0)
     named_effects = [_describe(t, sel, prep) for t in sel.terms]
+    shapes = joint_shapes(prep, sel.terms, sel.residual)
+    widen(named_effects, shapes)
     after = sel.residual
     shrink = residual_rms(prep, prep.residual, after)
     effects = selector.twin.effects(sel.terms)
@@ -174,6 +177,7 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
         "spec": ",".join(e["spec"] for e in named_effects),
         "spec_fitted": ",".join(e["spec_fitted"] for e in named_effects),
         "ranking": ranking,
+        "friction_shape": list(shapes.values()),
         "selection": {"rule": f"per-joint effects are scored joint by joint, the others as a whole: an option must "
                               f"explain >= {100 * min_gain:g} % of what remains (of the joint, for per-joint "
                               f"effects) on cross-validated held-out blocks, with a block t or Wilcoxon z >= "
@@ -338,7 +342,7 @@ def _rank_row(s: Any, cands: list[Any], prep: Prepared) -> dict[str, Any]:
     return row
 
 
-def _confirm(selector: Selector, sel: Selection, prep: Prepared) -> Selection:
+def _confirm(selector: Selector, sel: Selection, prep: Prepared, rounds: int = 2) -> Selection:
     """Withdraw named effects that explain too little of the held-out gap where it stays unexplained.
 
     Per unit (an own-joint effect at one joint, or a whole cross-joint effect): its held-out gain is the drop in
@@ -405,8 +409,11 @@ def _confirm(selector: Selector, sel: Selection, prep: Prepared) -> Selection:
                                    f"{'they act' if they else 'it acts'} (< {100 * WITHDRAW_FRACTION:g} %) while most "
                                    "of that gap stays unexplained: a projection of something outside the library"})
         for i, unit in group:
-            terms[i].mask = terms[i].mask & ~unit
-            terms[i].theta = np.where(terms[i].mask, terms[i].theta, 0.0)
+            t = terms[i]
+            joints = [None] if t.cand.coef_joint is None else sorted({int(j) for j in t.cand.coef_joint[unit]})
+            selector.excluded.update((t.cand.name, j) for j in joints)
+            t.mask = t.mask & ~unit
+            t.theta = np.where(t.mask, t.theta, 0.0)
         terms[:] = [t for t in terms if t.mask.any()]
         r = prep.measured - pred
         w = weights_for(r[prep.rows], selector.fit_rows, selector.floor)
@@ -416,8 +423,13 @@ def _confirm(selector: Selector, sel: Selection, prep: Prepared) -> Selection:
         return sel
     r = prep.measured - pred
     w = weights_for(r[prep.rows], selector.fit_rows, selector.floor)
-    boot, post = selector._bootstrap(terms, r, w)
-    return Selection(terms, sel.ranking, sel.steps, sel.dropped, r, pred, w, boot, post, selector.twin.calls)
+    sel = Selection(terms, sel.ranking, sel.steps, sel.dropped, r, pred, w, {}, {}, selector.twin.calls)
+    if rounds <= 0:
+        boot, post = selector._bootstrap(terms, r, w)
+        return Selection(terms, sel.ranking, sel.steps, sel.dropped, r, pred, w, boot, post, selector.twin.calls)
+    # The search continues without the withdrawn units (another effect may now explain that gap), then the
+    # held-out check runs again on what it selects.
+    return _confirm(selector, selector.reselect(sel), prep, rounds - 1)
 
 
 def _settling(prep: Prepared, terms: list[Term]) -> np.ndarray | None:

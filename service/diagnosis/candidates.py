@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from service.diagnosis.data import Prepared, time_derivative
+from service.diagnosis.data import Prepared, time_derivative, twin_robot
 from service.sim.effects.base import Effect
 from service.sim.effects.drive import CurrentConstant
 from service.sim.effects.encoder import ARCMIN, Backlash, Elasticity, ZeroOffset, play_operator
@@ -299,7 +299,7 @@ def build_candidates(ctx: Context, pool: Pool) -> tuple[list[Candidate], list[Un
     n = prep.dof
     eff = robot.effort_limit.astype(float)
     vmax = robot.velocity_limit.astype(float)
-    rng_chan = channel_range(robot).astype(float)
+    rng_chan = channel_range(twin_robot(robot, prep.kind)).astype(float)  # the recorded channel's range
     cands: list[Candidate] = []
     off: list[Unavailable] = []
     moving = not prep.static

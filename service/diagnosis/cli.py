@@ -107,10 +107,20 @@ def selftest_cmd(
                                                                                 "(default cases // 5, >= 2)")] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="write every case and the summary as JSON")] = None,
     markdown: Annotated[Path | None, typer.Option("--markdown", help="write the tables as markdown")] = None,
+    independent: Annotated[bool, typer.Option("--independent", help="score on the independent generator's cases "
+                                                                    "instead (--cases per robot)")] = False,
+    robots: Annotated[str, typer.Option("--robots", help="with --independent: comma-separated robots")] =
+        "panda,ur5,iiwa7",
 ) -> None:
     """The blind check: hidden random effects, diagnosis without being told, precision/recall/params/shrink."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+    if independent:
+        if cases < 1:
+            console.print("--cases must be >= 1 (cases per robot with --independent)")
+            raise typer.Exit(2)
+        _independent(cases, seed, robots, json_path, markdown)
+        return
     from service.diagnosis.selftest import run_selftest, table_markdown, write_json
 
     with Progress(TextColumn("selftest"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
@@ -128,6 +138,44 @@ def selftest_cmd(
     if markdown is not None:
         markdown.write_text(table_markdown(result))
         console.print(f"wrote {markdown}")
+
+
+def _independent(per_robot: int, seed: int, robots: str, json_path: Path | None, markdown: Path | None) -> None:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from service.diagnosis.independent import TARGETS, run_independent, write
+    from service.robots import list_robot_ids
+
+    ids = [r.strip() for r in robots.split(",") if r.strip()]
+    known = set(list_robot_ids())
+    bad = [r for r in ids if r not in known]
+    if not ids or bad:
+        console.print(f"--robots: unknown {', '.join(bad) or '(none given)'}; choose from {', '.join(sorted(known))}")
+        raise typer.Exit(2)
+    with Progress(TextColumn("independent selftest"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TextColumn("{task.description}"), console=console) as bar:
+        task = bar.add_task("", total=per_robot * len(ids))
+
+        def progress(done: int, total: int, case: object) -> None:
+            bar.update(task, completed=done, total=total, description=getattr(case, "case_id", ""))
+
+        result = run_independent(ids, per_robot, seed, progress=progress)
+    s = result["summary"]
+    t = Table(title=f"independent selftest: {s['cases']} cases, seed {seed}")
+    for col in ("measure", "value", "target"):
+        t.add_column(col)
+    for key, label in (("top", "top effect"), ("precision", "precision (effect@joint)"), ("recall", "recall"),
+                       ("recall_above_barely", "recall above 'barely'"), ("coverage", "95 % interval coverage"),
+                       ("unexplained", "out-of-library 'unexplained'"), ("no_false_name", "no false name")):
+        v = s[key]
+        t.add_row(label, "n/a" if v != v else f"{100 * v:.1f} %",
+                  f">= {100 * TARGETS[key]:.0f} %" if key in TARGETS else "")
+    console.print(t)
+    command = f"wrench diagnose selftest --independent --cases {per_robot} --seed {seed} --robots {','.join(ids)}"
+    write(result, json_path, markdown, command)
+    for p in (json_path, markdown):
+        if p is not None:
+            console.print(f"wrote {p}")
 
 
 def _print_selftest(result: dict) -> None:

@@ -28,18 +28,18 @@ import numpy as np
 from service.diagnosis.candidates import IDENTIFIABLE_FRACTION, Candidate
 from service.diagnosis.data import DiagnosisError, Prepared, time_derivative, twin_robot
 from service.diagnosis.fit import CVResult, Grams, bootstrap, ridge, solve
+from service.diagnosis.plausible import violation
 from service.sim.engine import simulate
 
 MIN_GAIN = 0.01
 #: The sliding-friction level coefficient of each friction law, per joint (label + joint number).
 LEVEL_LABEL = {"coulomb": "j", "stribeck": "fc_j", "load_friction": "tau_c_j"}
-#: A per-joint fit needing a coefficient this many times its plausible scale (the effect library's documented range)
-#: is not accepted as that effect: it is something else the candidate happens to bend to.
-IMPLAUSIBLE = 10.0
 MIN_T = 3.0
 MAX_STEPS = 10
 GN_ITERATIONS = 4
 MAX_RELINEARISE = 2
+#: Searches again after a withdrawal (non-physical, or by the held-out check), at most.
+MAX_RESELECT = 3
 #: Effects that only change what the encoders read (the restart after re-linearising keeps them).
 ENCODER = ("elasticity", "zero_offset")
 N_BOOT = 200
@@ -214,6 +214,8 @@ class Selector:
         self.min_gain, self.min_t, self.max_steps = min_gain, min_t, max_steps
         self.relinearised = 0
         self.fitted_before_relinearising = False
+        #: (effect, joint or None) withdrawn as non-physical or by the held-out check: not offered again.
+        self.excluded: set[tuple[str, int | None]] = set()
         self.twin = Twin(prep)
         B = grams.B
         blk = prep.block[prep.rows]
@@ -315,17 +317,22 @@ class Selector:
         for cand in self.cands:
             existing = by_name.get(cand.name)
             if cand.coef_joint is None:
-                if existing is not None:
+                if existing is not None or (cand.name, None) in self.excluded:
                     continue
                 mask = np.ones(cand.p, dtype=bool)
                 choice, gv, gs = self._choose_grid(terms, cand, mask, w)
                 cv = self._evaluate(terms, cand, choice, mask, w, None)
+                why = violation(cand, cv.theta[-cand.p:], mask, self.prep)
+                if why is not None:  # the same physical bounds as for the per-joint effects
+                    rejected.append({"effect": cand.name, "joint": "", "why": f"not physical: {why}"})
+                    continue
                 gain, t = _stats(base_cv.sse, cv.sse, base_total)
                 hgain, _ = _stats(base_cv.holdout_sse, cv.holdout_sse, float(np.nansum(base_cv.holdout_sse)))
                 options.append(Score(cand.name, gain, t, hgain, cand.p, choice, gv, gs, mask, cv, (), gain))
                 continue
             taken = existing.joints() if existing is not None else set()
-            free = np.array([int(j) not in taken for j in cand.coef_joint])
+            free = np.array([int(j) not in taken and (cand.name, int(j)) not in self.excluded
+                             for j in cand.coef_joint])
             if not free.any():
                 continue
             choice, gv, gs = self._choose_grid(terms, cand, free, w, existing)
@@ -333,13 +340,9 @@ class Selector:
                 mask = cand.coef_joint == j
                 cv = self._evaluate(terms, cand, choice, mask, w, existing)
                 coef = cv.theta[-int(mask.sum()):]
-                if cand.nonneg is not None and np.any(
-                        coef[cand.nonneg[mask]] < -0.02 * cand.scales[mask][cand.nonneg[mask]]):
-                    rejected.append({"effect": cand.name, "joint": f"j{j + 1}", "why": "non-physical sign"})
-                    continue  # a negative friction level or play: not this effect
-                if np.any(np.abs(coef) > IMPLAUSIBLE * cand.scales[mask]):
-                    rejected.append({"effect": cand.name, "joint": f"j{j + 1}",
-                                     "why": f"needs more than {IMPLAUSIBLE:g}x the plausible size"})
+                why = violation(cand, coef, mask, self.prep)
+                if why is not None:  # a negative friction level, an offset beyond the range: not this effect
+                    rejected.append({"effect": cand.name, "joint": f"j{j + 1}", "why": f"not physical: {why}"})
                     continue
                 gain, t = _stats(base_cv.sse, cv.sse, float(joint_sse[j]))
                 total, _ = _stats(base_cv.sse, cv.sse, base_total)
@@ -524,15 +527,48 @@ class Selector:
             pred = self.refine(terms, weights_for(r[rows], self.fit_rows, self.floor))
             pred = self._forward(terms, pred, steps)
         dropped: list[dict[str, Any]] = []
+        pred = self._settle(terms, pred, steps, dropped)
+        return self.finish(terms, pred, ranking, steps, dropped)
+
+    def _checks(self, terms: list[Term], pred: np.ndarray, dropped: list[dict[str, Any]]) -> np.ndarray:
+        """Backward check, one name per nested friction law, significance pruning, physical bounds."""
         pred = self._backward(terms, pred, dropped)
         pred = self._simplify(terms, pred, dropped)
         pred = self._fold_dahl(terms, pred, dropped)
         pred = self._simplify(terms, pred, dropped)  # a richer law turned coulomb may now sit beside another one
         pred = self._prune(terms, pred, dropped)
-        pred = self._physical(terms, pred, dropped)
+        return self._physical(terms, pred, dropped)
+
+    def _settle(self, terms: list[Term], pred: np.ndarray, steps: list[dict[str, Any]],
+                dropped: list[dict[str, Any]]) -> np.ndarray:
+        """The checks, and the search again without what they withdrew as non-physical (until nothing new)."""
+        for _ in range(MAX_RESELECT + 1):
+            before = len(self.excluded)
+            pred = self._checks(terms, pred, dropped)
+            if len(self.excluded) == before:
+                break
+            steps.append({"step": len(steps) + 1, "decision": "search again without what was withdrawn: "
+                          + ", ".join(n if j is None else f"{n} at j{j + 1}" for n, j in sorted(
+                              self.excluded, key=lambda x: (x[0], -1 if x[1] is None else x[1])))})
+            pred = self._forward(terms, pred, steps)
+        return pred
+
+    def reselect(self, sel: Selection) -> Selection:
+        """After the held-out check withdrew units (in `excluded`): the search continues without them."""
+        terms = sel.terms
+        steps = sel.steps
+        steps.append({"step": len(steps) + 1, "decision": "search again without what the held-out check withdrew"})
+        pred = self.refine(terms, sel.weights) if terms else self.prep.nominal.copy()
+        pred = self._forward(terms, pred, steps)
+        pred = self._settle(terms, pred, steps, sel.dropped)
+        return self.finish(terms, pred, sel.ranking, steps, sel.dropped)
+
+    def finish(self, terms: list[Term], pred: np.ndarray, ranking: list[Score], steps: list[dict[str, Any]],
+               dropped: list[dict[str, Any]]) -> Selection:
+        prep = self.prep
         pred = self._polish(terms, pred)
         r = prep.measured - pred
-        w = weights_for(r[rows], self.fit_rows, self.floor)
+        w = weights_for(r[prep.rows], self.fit_rows, self.floor)
         boot, post = self._bootstrap(terms, r, w)
         return Selection(terms, ranking, steps, dropped, r, pred, w, boot, post, self.twin.calls)
 
@@ -791,39 +827,44 @@ class Selector:
         return self.refine(terms, w) if terms else self.prep.nominal.copy()
 
     def _physical(self, terms: list[Term], pred: np.ndarray, dropped: list[dict[str, Any]]) -> np.ndarray:
-        """Drop the joints where a named effect ends up with a non-physical parameter, then re-check the rest.
+        """Drop what ends up non-physical once refitted with the others, then re-check the rest.
 
-        Physically non-negative coefficients (friction levels, breakaway excess, Dahl level, compliance:
-        `Candidate.nonneg`) below -2 % of their plausible scale after the joint refit mean the effect is not what
-        the data shows at that joint: typically two friction laws at one joint with large opposite levels that
-        cancel into a shape neither law has. Each round drops the worst such joint (most negative relative to its
-        scale), refits, and runs the backward check and the significance pruning again.
+        Every term is checked against `plausible.violation` (the same bounds for per-joint and cross-joint
+        effects): per joint for a per-joint effect, as a whole otherwise. A negative friction level after the joint
+        refit typically means two friction laws at one joint with large opposite levels that cancel into a shape
+        neither law has; a mass error with a negative mass, a spring. Each round drops the first such unit, excludes
+        it from the search, refits, and runs the backward check and the significance pruning again.
         """
+        prep = self.prep
         for _ in range(2 * self.max_steps):
-            worst = None
+            bad = None
             for i, t in enumerate(terms):
                 c = t.cand
-                if c.nonneg is None or c.coef_joint is None:
+                if c.coef_joint is None:
+                    why = violation(c, t.theta[t.mask], t.mask, prep)
+                    if why is not None:
+                        bad = (i, None, t.mask.copy(), why)
+                        break
                     continue
-                bad = t.mask & c.nonneg & (t.theta < -0.02 * c.scales)
-                for k in np.flatnonzero(bad):
-                    rel = float(t.theta[k] / c.scales[k])
-                    if worst is None or rel < worst[2]:
-                        worst = (i, int(c.coef_joint[k]), rel, c.labels[k])
-            if worst is None:
+                for j in sorted(t.joints()):
+                    on = t.mask & (c.coef_joint == j)
+                    why = violation(c, t.theta[on], on, prep)
+                    if why is not None:
+                        bad = (i, j, on, why)
+                        break
+                if bad is not None:
+                    break
+            if bad is None:
                 return pred
-            i, j, rel, label = worst
+            i, j, on, why = bad
             t = terms[i]
-            on = t.mask & (t.cand.coef_joint == j)
-            dropped.append({"effect": t.cand.name, "joints": [f"j{j + 1}"],
-                            "why": f"non-physical once refitted with the others: {label} = "
-                                   f"{t.theta[t.cand.labels.index(label)]:.4g} ({100 * rel:.0f} % of its plausible "
-                                   "scale, must be >= 0)"})
+            dropped.append({"effect": t.cand.name, "joints": [] if j is None else [f"j{j + 1}"],
+                            "why": f"non-physical once refitted with the others: {why}"})
+            self.excluded.add((t.cand.name, j))
             t.mask = t.mask & ~on
             t.theta = np.where(t.mask, t.theta, 0.0)
             if not t.mask.any():
                 del terms[i]
-            prep = self.prep
             r = prep.measured - pred
             w = weights_for(r[prep.rows], self.fit_rows, self.floor)
             pred = self.refine(terms, w) if terms else prep.nominal.copy()

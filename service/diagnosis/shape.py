@@ -1,0 +1,215 @@
+"""The friction law's shape as a parameter: the sign transition and the Stribeck decay, fitted and marginalised.
+
+The twin's friction laws use one shape, sign(qd) ≈ tanh(qd / V_SMOOTH) with V_SMOOTH = 1 mm/s (rad/s), and a
+Gaussian Stribeck decay exp(-(|qd| / vs)²). A real drive's transition may be smoother or shaped otherwise, and then
+levels fitted with the twin's shape are biased by more than their noise intervals say. Per joint with a named
+friction law (coulomb, viscous, stribeck; moving recordings), the named laws are refitted at that joint by least
+squares for every shape of the family
+
+    s(qd) = tanh(qd / v), (2 / pi) arctan(qd / v) or clip(qd / v, -1, 1), v in TRANSITIONS (rad/s or m/s),
+    Stribeck decay exp(-(|qd| / vs)^d), d in (1, 2) (Tustin's exponential, Gaussian), vs around the fitted one,
+
+on the fitting part of the recording, the target being what the named friction laws explain there plus what is
+left. Shapes whose weighted SSE is within DELTA_CHI2 (chi² with the residual's own variance, inflated for its
+lag-1 correlation) of the best are equally supported by the data: each parameter's 95 % interval becomes the union
+of its intervals under those shapes (model-shape uncertainty beside the noise), and where the twin's own shape is
+not among them the reported value is the best shape's. The best shape and the accepted transition widths are
+reported as fitted parameters.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from service.diagnosis.data import Prepared
+from service.sim.effects.friction import V_SMOOTH
+
+#: Sign-transition velocities tried (rad/s or m/s): from sharper than the twin's to a tenth of a typical speed.
+TRANSITIONS = (2.5e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1, 2e-1)
+SHAPES = ("tanh", "arctan", "ramp")
+#: Stribeck velocity multipliers tried about the fitted one, and the decay exponents.
+VS_FACTORS = (0.5, 0.7, 1.0, 1.4, 2.0)
+DECAYS = (1.0, 2.0)
+#: Shapes within this chi² of the best are kept (two standard errors on one shape parameter).
+DELTA_CHI2 = 4.0
+Z95 = 1.959964
+
+
+def sign_shape(qd: np.ndarray, shape: str, v: float) -> np.ndarray:
+    """The smoothed sign s(qd) of one shape family member (dimensionless, in [-1, 1])."""
+    x = qd / v
+    if shape == "tanh":
+        return np.tanh(x)
+    if shape == "arctan":
+        return (2.0 / np.pi) * np.arctan(x)
+    return np.clip(x, -1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class Fit:
+    shape: str
+    v: float
+    decay: float
+    vs: float
+    sse: float
+    coef: dict[str, float]  # parameter key -> value (N·m, N·m·s/rad)
+    se: dict[str, float]
+
+
+def _fit(X: np.ndarray, y: np.ndarray, keys: list[str]) -> tuple[float, np.ndarray, np.ndarray]:
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    e = y - X @ coef
+    try:
+        cov_unit = np.linalg.inv(X.T @ X)
+    except np.linalg.LinAlgError:
+        cov_unit = np.full((len(keys), len(keys)), np.inf)
+    return float(e @ e), coef, np.sqrt(np.maximum(np.diag(cov_unit), 0.0))
+
+
+def _lag1(e: np.ndarray) -> float:
+    a, b = e[1:], e[:-1]
+    den = float(np.sqrt((a @ a) * (b @ b)))
+    return float(np.clip((a @ b) / den, 0.0, 0.999)) if den > 0 else 0.0
+
+
+def joint_shapes(prep: Prepared, terms: list[Any], residual: np.ndarray) -> dict[int, dict[str, Any]]:
+    """Per joint (0-based) with a named friction law: the shape fits, the accepted set, the widened parameters."""
+    if prep.static:
+        return {}
+    rows = prep.rows
+    fit = ~prep.holdout[rows]
+    qd_all = prep.qd[rows]
+    by_name = {t.cand.name: t for t in terms}
+    out: dict[int, dict[str, Any]] = {}
+    for j in range(prep.dof):
+        laws = {}
+        for name in ("coulomb", "viscous", "stribeck"):
+            t = by_name.get(name)
+            if t is None or t.cand.coef_joint is None:
+                continue
+            on = t.mask & (t.cand.coef_joint == j)
+            if on.any():
+                laws[name] = t
+        if not laws or set(laws) == {"viscous"}:
+            continue
+        f = float(prep.factor[j])
+        qd = qd_all[:, j]
+        s0 = np.tanh(qd / V_SMOOTH)
+        # What the named laws explain at joint j now (channel unit), with the twin's shape.
+        now = np.zeros(len(rows))
+        vs0 = None
+        for name, t in laws.items():
+            lab = t.cand.labels
+            if name == "coulomb":
+                now += t.theta[lab.index(f"j{j + 1}")] * s0
+            elif name == "viscous":
+                now += t.theta[lab.index(f"j{j + 1}")] * qd
+            else:
+                vs0 = float(np.atleast_1d(t.gridvals)[j])
+                fc, dfs = t.theta[lab.index(f"fc_j{j + 1}")], t.theta[lab.index(f"dfs_j{j + 1}")]
+                now += (fc + dfs * np.exp(-((np.abs(qd) / vs0) ** 2))) * s0
+        y = (residual[rows, j] + now / f)[fit]
+        q = qd[fit]
+        fits: list[Fit] = []
+        strib = [(d, vs0 * k) for d in DECAYS for k in VS_FACTORS] if vs0 is not None else [(2.0, 0.0)]
+        for shape in SHAPES:
+            for v in TRANSITIONS:
+                s = sign_shape(q, shape, v)
+                for d, vs in strib:
+                    cols, keys = [], []
+                    if "coulomb" in laws:
+                        cols.append(s)
+                        keys.append(f"coulomb.j{j + 1}")
+                    if "stribeck" in laws:
+                        cols += [s, s * np.exp(-((np.abs(q) / vs) ** d))]
+                        keys += [f"stribeck.fc_j{j + 1}", f"stribeck.dfs_j{j + 1}"]
+                    if "viscous" in laws:
+                        cols.append(q)
+                        keys.append(f"viscous.j{j + 1}")
+                    X = np.stack(cols, axis=1) / f
+                    if np.linalg.matrix_rank(X) < X.shape[1]:
+                        continue
+                    sse, coef, se_unit = _fit(X, y, keys)
+                    c = dict(zip(keys, coef.tolist(), strict=True))
+                    u = dict(zip(keys, se_unit.tolist(), strict=True))
+                    if "stribeck" in laws:  # report the breakaway level fs = fc + dfs
+                        c[f"stribeck.fs_j{j + 1}"] = c[f"stribeck.fc_j{j + 1}"] + c[f"stribeck.dfs_j{j + 1}"]
+                        u[f"stribeck.fs_j{j + 1}"] = float(np.hypot(u[f"stribeck.fc_j{j + 1}"],
+                                                                    u[f"stribeck.dfs_j{j + 1}"]))
+                    fits.append(Fit(shape, v, d, vs, sse, c, u))
+        if not fits:
+            continue
+        best = min(fits, key=lambda x: x.sse)
+        m = int(fit.sum())
+        k = len(best.coef)
+        sigma2 = best.sse / max(m - k, 1)
+        s_best = sign_shape(q, best.shape, best.v)
+        e_best = y - _predict(best, q, s_best, f)
+        rho = _lag1(e_best)
+        inflate = (1.0 + rho) / max(1.0 - rho, 1e-3)
+        limit = best.sse + DELTA_CHI2 * sigma2 * inflate
+        accepted = [x for x in fits if x.sse <= limit]
+        twin = [x for x in accepted if x.shape == "tanh" and x.v == V_SMOOTH and (vs0 is None or (
+            x.decay == 2.0 and x.vs == vs0))]
+        scale = np.sqrt(sigma2 * inflate)
+        params: dict[str, dict[str, float]] = {}
+        for key in best.coef:
+            lo = min(x.coef[key] - Z95 * x.se[key] * scale for x in accepted)
+            hi = max(x.coef[key] + Z95 * x.se[key] * scale for x in accepted)
+            params[key] = {"lo": float(lo), "hi": float(hi), "best": float(best.coef[key])}
+        widths = sorted({x.v for x in accepted})
+        out[j] = {"joint": f"j{j + 1}", "best_shape": best.shape, "best_transition": best.v,
+                  "best_decay": best.decay if vs0 is not None else None,
+                  "accepted_shapes": sorted({x.shape for x in accepted}),
+                  "accepted_transitions": [min(widths), max(widths)], "twin_shape_accepted": bool(twin),
+                  "delta_chi2_twin": _twin_delta(fits, vs0, best, sigma2 * inflate), "params": params}
+    return out
+
+
+def _predict(fit: Fit, q: np.ndarray, s: np.ndarray, f: float) -> np.ndarray:
+    out = np.zeros_like(q)
+    for key, v in fit.coef.items():
+        name, lab = key.split(".", 1)
+        if name == "coulomb":
+            out += v * s
+        elif name == "viscous":
+            out += v * q
+        elif lab.startswith("fc_"):
+            out += v * s
+        elif lab.startswith("dfs_"):
+            out += v * s * np.exp(-((np.abs(q) / fit.vs) ** fit.decay))
+    return out / f
+
+
+def _twin_delta(fits: list[Fit], vs0: float | None, best: Fit, var: float) -> float:
+    own = [x for x in fits if x.shape == "tanh" and x.v == V_SMOOTH
+           and (vs0 is None or (x.decay == 2.0 and x.vs == vs0))]
+    return float((own[0].sse - best.sse) / var) if own and var > 0 else float("nan")
+
+
+def widen(named_effects: list[dict[str, Any]], shapes: dict[int, dict[str, Any]]) -> None:
+    """Intervals of the named friction parameters include the shape uncertainty (`joint_shapes`), in place."""
+    for e in named_effects:
+        for p in e["params"]:
+            key = f"{e['name']}.{p['key']}"
+            for sh in shapes.values():
+                w = sh["params"].get(key)
+                if w is None:
+                    continue
+                lo, hi = w["lo"], w["hi"]
+                if sh["twin_shape_accepted"] and np.all(np.isfinite(p["ci95"])):
+                    lo, hi = min(lo, p["ci95"][0]), max(hi, p["ci95"][1])
+                else:
+                    p["value_twin_shape"] = p["value"]
+                    p["value"] = w["best"]
+                p["ci95"] = [float(lo), float(hi)]
+                half = (hi - lo) / (2 * Z95)
+                p["std"] = float(max(p["std"], half)) if np.isfinite(p["std"]) else float(half)
+                p["identified"] = bool(p["identified"] and p["value"] != 0 and half / abs(p["value"]) <= 0.05)
+                p["note"] = (f"95 % interval over the friction shapes the data cannot tell apart "
+                             f"({', '.join(sh['accepted_shapes'])}, transition {sh['accepted_transitions'][0]:g}-"
+                             f"{sh['accepted_transitions'][1]:g}); best {sh['best_shape']}(qd / "
+                             f"{sh['best_transition']:g})")

@@ -234,7 +234,7 @@ def psm_diagnosis(robot: Robot, effects: str, free_pred: dict[str, np.ndarray], 
             tau[label] = measured(robot, alt, "tau") - tau_meas
         out = {}
         for label, t in tau.items():
-            F, _, _, _ = damped_wrench(J, t, mapping.damping, mapping.singular_ratio)
+            F, _, _, _ = damped_wrench(J, t, mapping.damping, mapping.singular_ratio, mapping.length_m)
             out[label] = force_base(robot, rec.q, F)
             if kind == "contact":
                 out[f"{label}, tool-point force"] = tool_point_force(robot, rec.q, t)

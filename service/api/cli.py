@@ -40,8 +40,53 @@ def serve(
     if registry is not None:
         overrides["registry"] = registry
     settings = Settings(**overrides)  # type: ignore[arg-type]
+    tls = tls_options(settings)  # checked, like the ports, before anything starts
+    check_port_free(host, port, "--port (or WRENCH_PORT)")
+    if grpc_port:
+        check_port_free(host, grpc_port, "--grpc-port (or WRENCH_GRPC_PORT), or 0 for no gRPC server")
     app = create_app(settings)
-    base = f"http://{host}:{port}"
+    scheme = "https" if tls else "http"
+    base = f"{scheme}://{host}:{port}"
     typer.echo(f"wrench service on {base}\n  docs:    {base}/docs\n  metrics: {base}/metrics\n  ready:   {base}/readyz"
-               + (f"\n  gRPC:    {host}:{grpc_port}" if grpc_port else ""))
-    uvicorn.run(app, host=host, port=port, workers=1, **UVICORN, log_level=log_level, access_log=access_log)
+               + (f"\n  gRPC:    {host}:{grpc_port}{' (TLS)' if tls else ''}" if grpc_port else ""))
+    ws = {**UVICORN, "ws_max_size": settings.max_frame_bytes}
+    uvicorn.run(app, host=host, port=port, workers=1, **ws, **tls, log_level=log_level, access_log=access_log)
+
+
+def _fail(message: str) -> None:
+    typer.echo(message, err=True)
+    raise typer.Exit(2)
+
+
+def tls_options(settings: Any) -> dict[str, Any]:
+    """uvicorn's ssl options from the settings ({} without a certificate); a missing file is a one-line error."""
+    import ssl
+
+    cert, key, ca = settings.tls_certfile, settings.tls_keyfile, settings.tls_client_ca
+    if cert is None and key is None:
+        if ca is not None:
+            _fail("WRENCH_TLS_CLIENT_CA needs WRENCH_TLS_CERTFILE and WRENCH_TLS_KEYFILE (the server's own pair)")
+        return {}
+    if cert is None or key is None:
+        _fail("TLS needs both WRENCH_TLS_CERTFILE and WRENCH_TLS_KEYFILE (PEM files); set both or neither")
+    for what, path in (("WRENCH_TLS_CERTFILE", cert), ("WRENCH_TLS_KEYFILE", key), ("WRENCH_TLS_CLIENT_CA", ca)):
+        if path is not None and not Path(path).is_file():
+            _fail(f"{what}={path}: no such file; point it at a PEM file")
+    out: dict[str, Any] = {"ssl_certfile": str(cert), "ssl_keyfile": str(key)}
+    if ca is not None:
+        out |= {"ssl_ca_certs": str(ca), "ssl_cert_reqs": ssl.CERT_REQUIRED}
+    return out
+
+
+def check_port_free(host: str, port: int, fix: str) -> None:
+    """Refuse a port another process is listening on, before any banner or start-up (one line, exit 2)."""
+    import socket
+
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((host, port))
+        except OSError as exc:
+            _fail(f"cannot listen on {host}:{port} ({exc.strerror or exc}): is an earlier `wrench serve` running? "
+                  f"Choose another port with {fix}")

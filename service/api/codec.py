@@ -21,7 +21,15 @@ import msgpack
 import numpy as np
 import orjson
 
-from service.api.errors import BatchTooLarge, InvalidField, InvalidJson, JointOutOfLimits
+from service.api.errors import (
+    BatchTooLarge,
+    InvalidField,
+    InvalidJson,
+    JointOutOfLimits,
+    NestingTooDeep,
+    StringTooLong,
+    TooManyKeys,
+)
 from service.api.validate import (
     Bound,
     ChannelBounds,
@@ -30,7 +38,7 @@ from service.api.validate import (
     check_scalar_type,
     check_vector,
 )
-from service.errors import JointCountMismatch, NonFiniteInput, ShapeError
+from service.errors import JointCountMismatch, NonFiniteInput, ShapeError, short
 from service.estimators.base import FLAG_NAMES, FLAG_NEAR_SINGULAR, JointInputs, WrenchEstimate
 from service.estimators.contact import ContactAnswer, ContactSpec
 from service.physics.core import STANDARD_GRAVITY
@@ -62,22 +70,115 @@ def flag_names(bits: int) -> list[str]:
 
 
 # --- bodies ---------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ParseLimits:
+    """Caps on a decoded body or frame, applied while or right after decoding (settings max_json_depth, ...).
+
+    `max_depth`: nesting of arrays and objects (a batch is 2 deep inside the body object: 3); `max_string_chars`:
+    every key and string value; `max_keys`: keys of any one object; `max_items`: elements of any one MessagePack
+    array (JSON arrays are bounded by the body size and by max_batch).
+    """
+
+    max_depth: int = 16
+    max_string_chars: int = 256
+    max_keys: int = 64
+    max_items: int = 2_000_000
+
+
+_parse_limits = ParseLimits()
+#: Every byte except the four brackets: deleted to measure nesting at C speed (bytes.translate).
+_NOT_BRACKETS = bytes(b for b in range(256) if b not in b"[]{}")
+
+
+def configure_parsing(limits: ParseLimits) -> None:
+    """Set the caps every loads_json / loads_msgpack of this process applies (ServiceState does, from settings)."""
+    global _parse_limits
+    _parse_limits = limits
+
+
+def _json_depth(data: bytes) -> int:
+    """Deepest bracket nesting of a JSON text (brackets inside strings count too: an over-estimate only)."""
+    brackets = data.translate(None, _NOT_BRACKETS)
+    if not brackets:
+        return 0
+    arr = np.frombuffer(brackets, dtype=np.uint8)
+    step = np.where((arr == 91) | (arr == 123), 1, -1).astype(np.int32)
+    return int(np.cumsum(step).max())
+
+
+def _check_decoded(obj: Any, limits: ParseLimits) -> Any:
+    """Depth, key count and string length of a decoded body, walked without recursion.
+
+    Numeric arrays are not walked element by element: a list is followed through its first elements only (the
+    validators refuse any other element that is not a number), so the cost is O(keys + depth), not O(samples).
+    """
+    stack: list[tuple[Any, int]] = [(obj, 1)]
+    max_s = limits.max_string_chars
+    while stack:
+        node, depth = stack.pop()
+        if depth > limits.max_depth:
+            raise NestingTooDeep(limits.max_depth)
+        if type(node) is dict:
+            if len(node) > limits.max_keys:
+                raise TooManyKeys(len(node), limits.max_keys)
+            for key, value in node.items():
+                if type(key) is str and len(key) > max_s:
+                    raise StringTooLong("a key", len(key), max_s)
+                if type(value) is str:
+                    if len(value) > max_s:
+                        raise StringTooLong(short(key) if type(key) is str else "a value", len(value), max_s)
+                elif type(value) in (dict, list):
+                    stack.append((value, depth + 1))
+        elif type(node) is list and node:
+            head = node[:8]
+            stack.extend((v, depth + 1) for v in head if type(v) in (dict, list))
+            for v in node[:limits.max_keys + 1] if type(node[0]) is str else ():
+                if type(v) is str and len(v) > max_s:
+                    raise StringTooLong("a list item", len(v), max_s)
+    return obj
+
+
 def loads_json(data: bytes | str) -> Any:
-    """Parse JSON with orjson; a body that is only invalid for NaN/Infinity tokens parses (checked later)."""
+    """Parse JSON with orjson; a body that is only invalid for NaN/Infinity tokens parses (checked later).
+
+    Bounded: orjson stops at 1024 levels by itself; the Python fallback runs only after the nesting is measured
+    (ParseLimits.max_depth), so no body can exhaust the interpreter's stack; every decoded body is then checked
+    against the other caps.
+    """
+    limits = _parse_limits
     try:
-        return orjson.loads(data)
+        obj = orjson.loads(data)
     except orjson.JSONDecodeError:
+        raw = data.encode("utf-8", "surrogatepass") if isinstance(data, str) else bytes(data)
+        if raw.count(b"[") + raw.count(b"{") > limits.max_depth and _json_depth(raw) > limits.max_depth:
+            raise NestingTooDeep(limits.max_depth) from None
         try:
-            return json.loads(data)
+            obj = json.loads(data)
+        except RecursionError:  # pragma: no cover - prevented by the depth check above
+            raise NestingTooDeep(limits.max_depth) from None
         except (ValueError, TypeError) as exc:  # Python's wording: stable across orjson versions
-            raise InvalidJson(str(exc)) from None
+            raise InvalidJson(str(exc)[:160]) from None
+    return _check_decoded(obj, limits)
 
 
 def loads_msgpack(data: bytes) -> Any:
+    limits = _parse_limits
     try:
-        return msgpack.unpackb(data, raw=False, strict_map_key=True)
+        obj = msgpack.unpackb(data, raw=False, strict_map_key=True, max_str_len=4 * limits.max_string_chars,
+                              max_map_len=limits.max_keys, max_array_len=limits.max_items,
+                              max_bin_len=4 * limits.max_string_chars, max_ext_len=0)
+    except msgpack.exceptions.StackError:
+        raise NestingTooDeep(limits.max_depth) from None
+    except ValueError as exc:
+        text = str(exc)
+        if "exceeds max_" in text:
+            raise InvalidJson(f"not valid MessagePack within the limits: {text[:120]} (max_string_chars "
+                              f"{limits.max_string_chars}, max_keys {limits.max_keys}, max_items "
+                              f"{limits.max_items})") from None
+        raise InvalidJson(f"not valid MessagePack: {text[:120]}") from None
     except Exception as exc:  # msgpack raises several unrelated types for malformed data
-        raise InvalidJson(f"not valid MessagePack: {exc}") from None
+        raise InvalidJson(f"not valid MessagePack: {str(exc)[:120]}") from None
+    return _check_decoded(obj, limits)
 
 
 def dumps_json(obj: Any) -> bytes:

@@ -31,6 +31,32 @@ class InvalidField(WrenchError):
         super().__init__(f"{shown}: {problem}")
 
 
+class NestingTooDeep(WrenchError):
+    """A body or frame nests arrays/objects deeper than WRENCH_MAX_JSON_DEPTH (refused before deep parsing)."""
+
+    http_status = 400
+
+    def __init__(self, limit: int):
+        super().__init__(f"body nests arrays or objects deeper than {limit} levels; a request needs at most 3 "
+                         "(WRENCH_MAX_JSON_DEPTH sets the limit)")
+
+
+class StringTooLong(WrenchError):
+    http_status = 422
+
+    def __init__(self, what: str, length: int, limit: int):
+        super().__init__(f"{what}: a string of {length} characters, longer than the limit of {limit} "
+                         "(WRENCH_MAX_STRING_CHARS)")
+
+
+class TooManyKeys(WrenchError):
+    http_status = 422
+
+    def __init__(self, n: int, limit: int):
+        super().__init__(f"an object with {n} keys, more than the limit of {limit} (WRENCH_MAX_KEYS); send only "
+                         "the documented fields")
+
+
 class BatchTooLarge(WrenchError):
     http_status = 413
 
@@ -75,6 +101,17 @@ class HelloTimeout(WrenchError):
     def __init__(self, seconds: float):
         super().__init__(f"no hello within {seconds:g} s of the connection; send the hello first "
                          "(WRENCH_HELLO_TIMEOUT_S sets the limit)")
+
+
+class TokenOverPlaintext(WrenchError):
+    """The registry token arrived over plaintext from a non-loopback client (it travelled in the clear)."""
+
+    http_status = 403
+
+    def __init__(self, client: str):
+        super().__init__(f"the registry token came over plaintext HTTP from {client}: it travelled in the clear and "
+                         "is refused; serve over TLS (WRENCH_TLS_CERTFILE, WRENCH_TLS_KEYFILE), or behind a "
+                         "TLS-terminating proxy set WRENCH_ALLOW_PLAINTEXT_TOKEN=true; then rotate the token")
 
 
 class ProtocolError(WrenchError):

@@ -10,6 +10,7 @@ call and of a bad hello abort with the gRPC status matching the HTTP one and the
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 import time
@@ -42,17 +43,47 @@ from service.errors import JointCountMismatch, ShapeError, WrenchError
 
 log = logging.getLogger("wrench.api")
 
+#: The gRPC status of every HTTP status a WrenchError carries (the reason string travels as the `error` trailer).
 STATUS = {
     400: grpc.StatusCode.INVALID_ARGUMENT, 401: grpc.StatusCode.UNAUTHENTICATED,
     403: grpc.StatusCode.PERMISSION_DENIED, 404: grpc.StatusCode.NOT_FOUND, 408: grpc.StatusCode.DEADLINE_EXCEEDED,
-    409: grpc.StatusCode.ALREADY_EXISTS, 429: grpc.StatusCode.RESOURCE_EXHAUSTED,
+    409: grpc.StatusCode.FAILED_PRECONDITION, 429: grpc.StatusCode.RESOURCE_EXHAUSTED,
     413: grpc.StatusCode.RESOURCE_EXHAUSTED, 422: grpc.StatusCode.INVALID_ARGUMENT,
-    503: grpc.StatusCode.UNAVAILABLE,
+    500: grpc.StatusCode.INTERNAL, 503: grpc.StatusCode.UNAVAILABLE,
 }
 
 
 def status_of(exc: WrenchError) -> grpc.StatusCode:
     return STATUS.get(exc.http_status, grpc.StatusCode.INVALID_ARGUMENT)
+
+
+class _Malformed:
+    """What a request that is not valid protobuf decodes to: answered INVALID_ARGUMENT, never UNKNOWN."""
+
+    __slots__ = ("problem",)
+
+    def __init__(self, problem: str):
+        self.problem = problem
+
+    def WhichOneof(self, name: str) -> None:  # noqa: N802 - the protobuf method's name
+        return None
+
+
+def _lenient(message_type: Any) -> Any:
+    def parse(data: bytes) -> Any:
+        try:
+            return message_type.FromString(data)
+        except Exception as exc:  # DecodeError, and whatever a truncated varint raises
+            return _Malformed(f"not a valid {message_type.DESCRIPTOR.name} protobuf message ({str(exc)[:80]})")
+
+    return parse
+
+
+def _unexpected(which: str | None) -> ProtocolError:
+    if which is None:
+        return ProtocolError("a message that is not a valid StreamRequest (malformed protobuf, or none of its "
+                             "fields set); the stream stays open")
+    return ProtocolError(f"unexpected message {which!r} in a running stream (one hello per stream)")
 
 
 def _rows(values: Any, n: int, width: int, what: str, allow_one: bool) -> np.ndarray | None:
@@ -76,6 +107,10 @@ class WrenchServicer(pb_grpc.WrenchServicer):
     async def Estimate(self, request: pb.EstimateRequest, context: grpc.aio.ServicerContext) -> pb.EstimateResponse:
         state = self.state
         t0 = time.perf_counter()
+        if isinstance(request, _Malformed):
+            state.metrics.errors.labels("protocol_error").inc()
+            await context.abort(grpc.StatusCode.INVALID_ARGUMENT, request.problem,
+                                trailing_metadata=(("error", "protocol_error"),))
         try:
             bundle = state.bundle(request.robot, request.version or None)
             dof = bundle.robot.dof
@@ -243,7 +278,7 @@ class WrenchServicer(pb_grpc.WrenchServicer):
                 elif which in ("payload", "tare", "drift", "reset"):
                     await rt.offer(CONTROL, _control_dict(req, which), t_read)
                 else:
-                    exc = ProtocolError(f"unexpected message {which!r} in a running stream (one hello per stream)")
+                    exc = _unexpected(which)
                     await rt.offer(ERROR, error_frame(exc), t_read)
                 if rt.closed or sender.done():
                     break
@@ -313,7 +348,7 @@ class WrenchServicer(pb_grpc.WrenchServicer):
                 a = await session.sample_async(d, t_recv)
                 return pb.StreamResponse(answer=_answer_pb(session, a)), True
             if which not in ("payload", "tare", "drift", "reset"):
-                raise ProtocolError(f"unexpected message {which!r} in a running stream (one hello per stream)")
+                raise _unexpected(which)
             ack = session.control(_control_dict(req, which))
             return pb.StreamResponse(ack=pb.Ack(control=ack["control"], tared=ack["tared"],
                                                 drift_tracking=ack["drift_tracking"], offset=ack["offset"])), False
@@ -456,14 +491,41 @@ def _payload(p: pb.Payload) -> dict[str, Any]:
     return out
 
 
+def add_servicer(servicer: WrenchServicer, server: Any) -> None:
+    """pb_grpc.add_WrenchServicer_to_server with deserializers that turn malformed bytes into INVALID_ARGUMENT."""
+    handlers = {
+        "Estimate": grpc.unary_unary_rpc_method_handler(
+            servicer.Estimate, request_deserializer=_lenient(pb.EstimateRequest),
+            response_serializer=pb.EstimateResponse.SerializeToString),
+        "Stream": grpc.stream_stream_rpc_method_handler(
+            servicer.Stream, request_deserializer=_lenient(pb.StreamRequest),
+            response_serializer=pb.StreamResponse.SerializeToString),
+    }
+    server.add_generic_rpc_handlers((grpc.method_handlers_generic_handler("wrench.v1.Wrench", handlers),))
+    with contextlib.suppress(AttributeError):  # grpcio >= 1.62
+        server.add_registered_method_handlers("wrench.v1.Wrench", handlers)
+
+
+def server_credentials(settings: Any) -> grpc.ServerCredentials | None:
+    """TLS credentials of the gRPC port from the same PEM files as HTTP (None: plaintext); client CA: mTLS."""
+    cert, key, ca = (getattr(settings, n, None) for n in ("tls_certfile", "tls_keyfile", "tls_client_ca"))
+    if cert is None or key is None:
+        return None
+    root = open(ca, "rb").read() if ca is not None else None  # noqa: SIM115 - small PEM files, read once
+    pair = (open(key, "rb").read(), open(cert, "rb").read())  # noqa: SIM115
+    return grpc.ssl_server_credentials([pair], root_certificates=root, require_client_auth=root is not None)
+
+
 async def start_grpc(state: Any, host: str, port: int) -> tuple[grpc.aio.Server, int]:
     """Start the gRPC server on the running loop; returns it and the bound port (port 0 picks a free one)."""
     server = grpc.aio.server(options=[("grpc.so_reuseport", 0)])
-    pb_grpc.add_WrenchServicer_to_server(WrenchServicer(state), server)
+    add_servicer(WrenchServicer(state), server)
     problem = (f"gRPC could not bind {host}:{port}: is another service (an earlier `wrench serve`) using the port? "
                "Choose another with --grpc-port (or WRENCH_GRPC_PORT), or 0 for no gRPC server")
+    credentials = server_credentials(state.settings)
     try:
-        bound = server.add_insecure_port(f"{host}:{port}")
+        bound = (server.add_insecure_port(f"{host}:{port}") if credentials is None
+                 else server.add_secure_port(f"{host}:{port}", credentials))
     except RuntimeError as exc:  # grpcio raises a RuntimeError that names neither the cause nor the fix
         raise OSError(problem) from exc
     if bound == 0:

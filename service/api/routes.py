@@ -39,13 +39,23 @@ from service.api.schemas import (
 from service.api.state import estimate_locked
 from service.errors import WrenchError
 from service.estimators.base import JointInputs, WrenchEstimate
+from service.api.validate import check_estimate, token_transport
 from service.api.validate import check_estimate
 from service.estimators.contact import ContactAnswer, ContactSpec
 from service.estimators.jacobian import WEAK_DIRECTION_RATIO
 
 JSON = "application/json"
 MSGPACK = "application/msgpack"
-bearer = HTTPBearer(auto_error=False, description="the registry token (WRENCH_TOKEN)")
+_bearer_scheme = HTTPBearer(auto_error=False, description="the registry token (WRENCH_TOKEN)")
+
+
+async def bearer(request: Request,
+                 credentials: HTTPAuthorizationCredentials | None = Depends(_bearer_scheme)) -> Any:
+    """The registry token of a write, refused when it came over plaintext from another machine (token_transport)."""
+    if credentials is not None:
+        token_transport(request.app.state.wrench.settings, request.url.scheme,
+                        request.client.host if request.client else None)
+    return credentials
 
 
 def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:

@@ -64,3 +64,29 @@ class Settings(BaseSettings):
     grpc_host: str = Field(default="127.0.0.1", description="gRPC bind address")
     naive_stream: bool = Field(
         default=False, description="also serve /stream-naive (pydantic per message; benchmarks only)")
+    # --- parsing caps (service.api.codec.ParseLimits): checked while or right after decoding ---------------------
+    max_json_depth: int = Field(
+        default=16, ge=3, description="deepest nesting of arrays/objects in a body or frame (a batch needs 3)")
+    max_string_chars: int = Field(
+        default=256, ge=16, description="longest key or string value in a body or frame")
+    max_keys: int = Field(default=64, ge=16, description="most keys in any one object of a body or frame")
+    max_msgpack_items: int = Field(
+        default=2_000_000, gt=0, description="most elements of one MessagePack array (JSON: bounded by "
+                                             "max_body_bytes)")
+    max_frame_bytes: int = Field(
+        default=1 << 20, gt=0, description="largest WebSocket message (uvicorn ws_max_size; bigger ones close "
+                                           "the connection with 1009)")
+    # --- transport security (deploy/README.md) -------------------------------------------------------------------
+    allowed_origins: list[str] = Field(
+        default_factory=list, description="WebSocket Origin allow-list besides the service's own origin; clients "
+                                          "that send no Origin (controllers, scripts) are always let in; '*' "
+                                          "allows every origin")
+    tls_certfile: Path | None = Field(
+        default=None, description="PEM certificate chain: serve HTTP/WebSocket over TLS (and gRPC, with "
+                                  "tls_keyfile)")
+    tls_keyfile: Path | None = Field(default=None, description="PEM private key of tls_certfile")
+    tls_client_ca: Path | None = Field(
+        default=None, description="PEM CA bundle: require client certificates signed by it (mutual TLS)")
+    allow_plaintext_token: bool = Field(
+        default=False, description="accept the registry token over plaintext on a non-loopback address "
+                                   "(refused by default: the token would travel in the clear)")

@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 
 from service.api.batcher import Batcher
-from service.api.codec import RobotLimits
+from service.api.batchpool import BatchPool
+from service.api.codec import ParseLimits, RobotLimits, configure_parsing
 from service.api.errors import NotReady, TooManyFromClient, TooManySessions
 from service.api.metrics import Metrics, SessionMetrics
 from service.api.settings import Settings
@@ -51,6 +52,9 @@ class ServiceState:
         self.settings = settings
         self.registry = registry
         self.metrics = metrics or Metrics()
+        configure_parsing(ParseLimits(settings.max_json_depth, settings.max_string_chars, settings.max_keys,
+                                      settings.max_msgpack_items))
+        self.metrics.batch_window_seconds.set(settings.batch_window_us * 1e-6)
         self.generation = 0
         self.sessions = 0  # streaming connections admitted and not yet closed (handshakes included)
         self._per_client: dict[str, int] = {}

@@ -324,3 +324,24 @@ class _Row:
         self.wrench = est.wrench[row:row + 1]
         self.sigma = None if est.sigma is None else est.sigma[row:row + 1]
         self.tau_ext = None if est.tau_ext is None else est.tau_ext[row:row + 1]
+
+
+def is_loopback(host: str | None) -> bool:
+    """Whether a client address is this machine (127.0.0.0/8, ::1, a Unix socket, the test client)."""
+    import ipaddress
+
+    if not host or host in ("localhost", "testclient", "unix"):
+        return True
+    try:
+        return ipaddress.ip_address(host.split("%")[0]).is_loopback
+    except ValueError:
+        return False
+
+
+def token_transport(settings: Any, scheme: str, client: str | None) -> None:
+    """Refuse a registry token sent over plaintext (http, ws) from another machine unless allowed in settings."""
+    from service.api.errors import TokenOverPlaintext
+
+    if scheme in ("https", "wss") or settings.allow_plaintext_token or is_loopback(client):
+        return
+    raise TokenOverPlaintext(str(client))

@@ -28,6 +28,26 @@ from service.estimators.base import JointInputs
 log = logging.getLogger("wrench.api")
 
 
+def origin_allowed(scope: dict[str, Any], allowed: list[str]) -> bool:
+    """Whether a WebSocket handshake may proceed, by its Origin header (a browser always sends one).
+
+    No Origin: a controller, a script, a non-browser client: allowed. Otherwise the Origin's host[:port] must be
+    the one the client connected to (the Host header: a page the service itself serves), or one of `allowed`
+    (full origins such as https://dashboard.example.com, or '*' for any): a page on another site cannot open a
+    session with the visitor's network position.
+    """
+    headers = dict(scope.get("headers") or [])
+    origin = headers.get(b"origin")
+    if origin is None:
+        return True
+    text = origin.decode("latin-1").strip().rstrip("/").lower()
+    if "*" in allowed or text in {a.strip().rstrip("/").lower() for a in allowed}:
+        return True
+    host = headers.get(b"host", b"").decode("latin-1").strip().lower()
+    netloc = text.split("://", 1)[1] if "://" in text else ""
+    return bool(host) and netloc == host
+
+
 def _close_reason(text: str) -> str:
     data = text.encode()[:120]
     return data.decode(errors="ignore")
@@ -43,6 +63,10 @@ class StreamEndpoint:
         state = self.state
         msg = await receive()
         if msg["type"] != "websocket.connect":
+            return
+        if not origin_allowed(scope, state.settings.allowed_origins):
+            state.metrics.errors.labels("origin_refused").inc()
+            await send({"type": "websocket.close", "code": 1008})  # before the accept: an HTTP 403
             return
         await send({"type": "websocket.accept"})
         robot = scope.get("path_params", {}).get("robot", "")

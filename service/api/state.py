@@ -14,7 +14,6 @@ from typing import Any
 import numpy as np
 
 from service.api.batcher import Batcher
-from service.api.batchpool import BatchPool
 from service.api.codec import ParseLimits, RobotLimits, configure_parsing
 from service.api.errors import NotReady, TooManyFromClient, TooManySessions
 from service.api.metrics import Metrics, SessionMetrics

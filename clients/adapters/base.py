@@ -23,7 +23,9 @@ report) and upper (collision, stop) levels (Franka's lower/upper force threshold
 The I/O thread runs an asyncio loop with one `AsyncStream` (WebSocket; or one-shot HTTP requests with a bound on
 requests in flight). It negotiates the session with the service (the robot's active model kind, the channels the
 stream accepts, a fallback version where the adapter has one), reconnects with backoff, resumes, and records the
-gaps. Nothing in `step` waits for the network: a deque append, a wake-up of the I/O loop (a self-pipe write) and
+gaps. `deadline_s` is the hello's: None leaves the service's default (a deadline of two periods: a sample that
+cannot be estimated in time is skipped and the newest answered), 0 asks for every sample, in order. Nothing in
+`step` waits for the network: a deque append, a wake-up of the I/O loop (a self-pipe write) and
 reads of the latest answer. The adapter also lowers the interpreter's thread switch interval to at most a fifth
 of the period (opt out with tune_switch_interval=False), so the control thread gets the GIL back from the I/O
 thread within a fraction of its period, and freezes the objects that exist when it starts out of the cyclic
@@ -205,7 +207,8 @@ class Adapter(Generic[StateT, OutT]):
                  policy: SafePolicy | None = None, thresholds: ContactThresholds | None = None,
                  payload: Mapping[str, Any] | None = None, queue_size: int = 64, max_in_flight: int = 4,
                  reconnect: Backoff | None = None, timeout: float = 2.0, tune_switch_interval: bool = True,
-                 freeze_gc: bool = True, on_gap: Callable[[Gap], None] | None = None):
+                 freeze_gc: bool = True, on_gap: Callable[[Gap], None] | None = None,
+                 deadline_s: float | None = None):
         self.url = url
         self.robot = robot or self.robot_id
         self.rate = float(rate_hz or self.rate_hz)
@@ -223,6 +226,7 @@ class Adapter(Generic[StateT, OutT]):
         self.tune_switch_interval = tune_switch_interval
         self.freeze_gc = freeze_gc
         self.on_gap = on_gap
+        self.deadline_s = deadline_s  # the hello's deadline_s: None the service's default (two periods), 0 none
         self.stats = AdapterStats()
         self.gaps: list[Gap] = []
         self.plan: Plan | None = None
@@ -515,8 +519,8 @@ class Adapter(Generic[StateT, OutT]):
                 continue
             stream = AsyncStream(self.url, self.robot, rate_hz=self.rate, channels=plan.channels,
                                  version=plan.version, payload=self.payload, framing=self.framing,
-                                 timeout=self.timeout, reconnect=self.reconnect, on_answer=self._on_answer,
-                                 on_gap=self._on_gap, on_state=self._on_state)
+                                 deadline_s=self.deadline_s, timeout=self.timeout, reconnect=self.reconnect,
+                                 on_answer=self._on_answer, on_gap=self._on_gap, on_state=self._on_state)
             self._stream = stream
             try:
                 await stream.open()

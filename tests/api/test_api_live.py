@@ -88,7 +88,7 @@ def test_grpc_stream_session(live):
     mass, com = 1.0, [0.0, 0.0, 0.05]
 
     def requests():
-        yield pb.StreamRequest(hello=pb.Hello(robot="iiwa7", rate_hz=1000))
+        yield pb.StreamRequest(hello=pb.Hello(robot="iiwa7", rate_hz=1000, deadline_s=0.0))  # lossless: every answer
         yield pb.StreamRequest(sample=pb.Sample(seq=1, q=Q, tau=TAU))
         yield pb.StreamRequest(sample=pb.Sample(seq=2, q=Q[:6], tau=TAU))
         yield pb.StreamRequest(payload=pb.Payload(load_mass=mass, load_com=com))
@@ -170,7 +170,7 @@ def test_real_websocket_session(live):
     from websockets.sync.client import connect
 
     with connect(f"{live.ws}/v1/robots/iiwa7/stream") as ws:
-        ws.send(json.dumps({"type": "hello", "rate_hz": 1000}))
+        ws.send(json.dumps({"type": "hello", "rate_hz": 1000, "deadline_s": 0}))  # lossless: all 200 answered
         assert json.loads(ws.recv(timeout=WAIT_S))["type"] == "session"
         for i in range(200):  # pipelined: send all, then read all
             ws.send(json.dumps({"seq": i, "q": Q, "tau": TAU}))

@@ -535,7 +535,7 @@ def test_grpc_carries_the_sensor_channels(sensor_grpc, tendon_recording):
     offline = b.estimate(JointInputs.build(b.robot, np.zeros((n, 2)), tendon_pos=pos, tendon_tension=ten))
 
     def continuum_requests():
-        yield pb.StreamRequest(hello=pb.Hello(robot="continuum", rate_hz=50))
+        yield pb.StreamRequest(hello=pb.Hello(robot="continuum", rate_hz=50, deadline_s=0.0))  # all 80 answered
         for i in range(n):
             yield pb.StreamRequest(sample=pb.Sample(seq=i, tendon_pos=pos[i], tendon_tension=ten[i]))
         yield pb.StreamRequest(sample=pb.Sample(seq=n, tendon_pos=pos[0][:3], tendon_tension=ten[0]))

@@ -19,6 +19,9 @@ DELAY_MS = 40.0  # the slow service's artificial delay
 #: Bounds a failure only: every wait returns as soon as its condition holds; a loaded machine takes longer, a
 #: test never assumes how long (how long things take is measured by benchmarks/, not asserted here).
 WAIT_S = 120.0
+#: The hello's deadline_s of sessions whose answers a test checks: none, every sample answered in order. Which
+#: samples a deadline session answers depends on the machine's speed (tests/api/test_api_realtime.py tests that).
+LOSSLESS = 0.0
 TOKEN = "clients-test-token"
 TOOL_GRAVITY = REPO / "models" / "lwr4" / "tool-gravity-1" / "manifest.json"
 _RECORDINGS: dict[str, Any] = {}
@@ -148,5 +151,5 @@ def drive_in_thread(adapter: Any, rec: Any, stop: threading.Event) -> tuple[thre
     return thread, box
 
 
-__all__ = ["DELAY_MS", "REPO", "TOKEN", "TOOL_GRAVITY", "WAIT_S", "StepLog", "copy_registry", "drive",
+__all__ = ["DELAY_MS", "LOSSLESS", "REPO", "TOKEN", "TOOL_GRAVITY", "WAIT_S", "StepLog", "copy_registry", "drive",
            "drive_in_thread", "payload_of", "recording", "running", "untimed", "wait_for"]

@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 import pytest
-from clienttestlib import DELAY_MS, WAIT_S, StepLog, drive, payload_of, recording, running, untimed
+from clienttestlib import DELAY_MS, LOSSLESS, WAIT_S, StepLog, drive, payload_of, recording, running, untimed
 
 from clients.adapters import (
     ADAPTERS,
@@ -57,7 +57,7 @@ def _http_twin(robot: str, state: object, adapter: object) -> dict:
 def test_adapter_against_the_real_service(service, robot):
     rec = recording(robot)
     cls = get_adapter(robot)
-    adapter = cls(service.url, payload=payload_of(rec), policy=untimed(cls.default_policy))
+    adapter = cls(service.url, payload=payload_of(rec), policy=untimed(cls.default_policy), deadline_s=LOSSLESS)
     log = StepLog(adapter)
     with running(adapter):
         assert adapter.info is not None, adapter.problem
@@ -110,7 +110,7 @@ def test_continuum_adapter_against_the_shipped_sequence_model(service):
 
     rec = recording("continuum")
     cls = get_adapter("continuum")
-    adapter = cls(service.url, policy=untimed(cls.default_policy))
+    adapter = cls(service.url, policy=untimed(cls.default_policy), deadline_s=LOSSLESS)
     log = StepLog(adapter)
     used: set[int] = set()
 
@@ -150,7 +150,8 @@ def test_continuum_adapter_against_the_shipped_sequence_model(service):
 def test_lwr4_with_a_tool_gravity_model(tool_gravity_service, transport):
     """The active lwr4 bundle needs the F/T reading: sent when the route takes it, else a stated fallback."""
     rec = recording("lwr4")
-    adapter = get_adapter("lwr4")(tool_gravity_service.url, payload=payload_of(rec), transport=transport)
+    adapter = get_adapter("lwr4")(tool_gravity_service.url, payload=payload_of(rec), transport=transport,
+                                  deadline_s=LOSSLESS)
     log = StepLog(adapter)
     with running(adapter):
         drive(log, rec, lambda out: adapter.stats.answers >= N_ANSWERS and out.answered_seq is not None)
@@ -179,7 +180,7 @@ def test_slow_service_answers_are_stale(slow_service):
     assert 0.040 < DELAY_MS / 1000 + 0.005 < 0.1
     rec = recording("heavy6")
     policy = SafePolicy(fresh_s=0.030, hold_s=WAIT_S, on_invalid="stop")
-    adapter = Heavy6Adapter(slow_service.url, policy=policy)
+    adapter = Heavy6Adapter(slow_service.url, policy=policy, deadline_s=LOSSLESS)
     log = StepLog(adapter)
     with running(adapter):
         assert adapter.info is not None, adapter.problem

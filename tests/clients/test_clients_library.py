@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 import pytest
-from clienttestlib import WAIT_S
+from clienttestlib import LOSSLESS, WAIT_S
 
 from clients.backoff import Backoff
 from clients.errors import ServiceError, ServiceTimeout, ServiceUnavailable, SessionRefused
@@ -73,7 +73,8 @@ def test_stream_session_sync(service):
     with WrenchClient(service.url, timeout=WAIT_S) as http:
         ref = http.estimate("iiwa7", Q, tau=TAU)
         ref_loaded = http.estimate("iiwa7", Q, tau=TAU, load_mass=1.0, load_com=[0.0, 0.0, 0.05])
-    with StreamClient(service.url, "iiwa7", rate_hz=1000, framing="json", timeout=WAIT_S) as s:
+    with StreamClient(service.url, "iiwa7", rate_hz=1000, framing="json", timeout=WAIT_S,
+                      deadline_s=LOSSLESS) as s:
         assert s.info.version == "pfem-1" and s.info.channels == ("q", "tau") and s.info.dof == 7
         est = s.estimate({"q": Q, "tau": TAU})
         assert isinstance(est, Estimate) and est.wrench == ref.wrench and est.seq == 1
@@ -96,7 +97,8 @@ def test_stream_session_sync(service):
 
 def test_stream_msgpack_async_equals_json(service):
     async def main(framing: str) -> list[Estimate]:
-        async with AsyncStream(service.url, "iiwa7", framing=framing, rate_hz=500, timeout=WAIT_S) as s:
+        async with AsyncStream(service.url, "iiwa7", framing=framing, rate_hz=500, timeout=WAIT_S,
+                               deadline_s=LOSSLESS) as s:
             for q, t in zip(QB, TB, strict=True):
                 await s.send({"q": q, "tau": t})
             return [await s.recv(WAIT_S) for _ in QB]  # type: ignore[misc]

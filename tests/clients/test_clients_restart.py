@@ -12,7 +12,7 @@ import threading
 import time
 
 import numpy as np
-from clienttestlib import WAIT_S, StepLog, drive_in_thread, recording, running, wait_for
+from clienttestlib import LOSSLESS, WAIT_S, StepLog, drive_in_thread, recording, running, wait_for
 
 from clients.adapters import Heavy6Adapter, IiwaAdapter
 from clients.server import ServerProcess
@@ -44,7 +44,8 @@ def test_service_restart_mid_session(registry):
     first = ServerProcess(registry=registry, port=port, startup_timeout_s=WAIT_S)
     first.start()
     second = ServerProcess(registry=registry, port=port, startup_timeout_s=WAIT_S)
-    heavy, iiwa = StepLog(Heavy6Adapter(first.url)), StepLog(IiwaAdapter(first.url))
+    heavy = StepLog(Heavy6Adapter(first.url, deadline_s=LOSSLESS))
+    iiwa = StepLog(IiwaAdapter(first.url, deadline_s=LOSSLESS))
     lib = StreamClient(first.url, "iiwa7", framing="msgpack", timeout=30.0)
     stop = threading.Event()
     try:

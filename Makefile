@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml | sha256sum | cut -c1-12)
 
 .DEFAULT_GOAL := help
-.PHONY: help run test lint typecheck bench image clean
+.PHONY: help run test lint typecheck bench image clean loadgen
 
 help:  ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-14s %s\n", $$1, $$2}'
@@ -34,6 +34,11 @@ bench: $(STAMP)  ## run the quick benchmarks and write benchmarks/RESULTS.md sec
 	$(PY) benchmarks/bench_service.py
 	$(PY) benchmarks/bench_restart.py
 	$(PY) benchmarks/bench_loadtest.py
+
+loadgen: clients/loadgen/wsload  ## build the C WebSocket load generator (Debian's gcc, no library)
+
+clients/loadgen/wsload: clients/loadgen/wsload.c
+	$(CC) -O2 -Wall -Wextra -o $@ $<
 
 image:  ## build the container with podman and start it once (root, a few minutes; not part of make test)
 	bash scripts/container_smoke.sh

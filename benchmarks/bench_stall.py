@@ -4,9 +4,10 @@ concurrent ~8 MB JSON batch requests arrive, and the server's peak RSS.
     .venv/bin/python benchmarks/bench_stall.py [--seconds 3] [--parallel 8] [--robot iiwa7]
 
 The server is `python -m service.api` (wrench serve's stack) in a subprocess; the stream client paces its samples
-at 1 kHz (lock-step: send, read the answer, wait for the next tick) in this process, the batch requests run in
-threads. Prints one JSON line: idle and loaded p50/p99 round trip (µs), their ratio, answers and skipped frames,
-the batch requests' statuses and durations, and the server's peak RSS (MiB; the deployment's limit is 1536Mi).
+at 1 kHz (lock-step: send, read the answer, wait for the next tick) in this process, the batch requests come from
+curl processes. Prints one JSON line: idle and loaded p50/p99 round trip (µs), their ratio, answers and skipped frames,
+the batch requests' statuses and durations, and the server's peak RSS with its batch workers (MiB; the
+deployment's limit is 1536Mi).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -34,10 +36,16 @@ def free_port() -> int:
 
 
 def rss_mib(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
+    """Resident memory of a process and its descendants (the batch workers), MiB: what a container limit sees."""
+    total = 0.0
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                total += int(line.split()[1]) / 1024
+        children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:  # the process ended meanwhile
+        return total
+    return total + sum(rss_mib(int(c)) for c in children)
 
 
 def batch_body(dof: int, target_bytes: int) -> bytes:
@@ -66,8 +74,11 @@ def stream(url: str, robot: str, seconds: float, q: list[float], tau: list[float
         end = t_next + seconds
         i = 0
         while t_next < end:
+            ahead = t_next - time.perf_counter() - 3e-4
+            if ahead > 0:
+                time.sleep(ahead)  # sleep most of the period (the server needs the cores), spin the rest
             while time.perf_counter() < t_next:
-                pass  # spin to the tick: a sleep's wake-up error is larger than the effect measured
+                pass
             t0 = time.perf_counter()
             ws.send(json.dumps({"seq": i, "q": q, "tau": tau}))
             frame = json.loads(ws.recv(timeout=30))
@@ -121,23 +132,31 @@ def main() -> int:
                 peak[0] = max(peak[0], rss_mib(server.pid))
                 time.sleep(0.02)
 
-        def batch() -> None:
-            with httpx.Client(timeout=600) as c:
-                while not stop.is_set():
-                    t0 = time.perf_counter()
-                    r = c.post(f"{url}/v1/robots/{args.robot}/wrench", content=body,
-                               headers={"content-type": "application/json"})
-                    results.append((r.status_code, time.perf_counter() - t0))
+        # The batch requests come from curl processes: in this process their GIL work would delay the stream
+        # client's own reads and be counted as the server's stall.
+        body_file = Path(tempfile.mkdtemp()) / "batch.json"
+        body_file.write_bytes(body)
+        script = (f"while :; do curl -s -o /dev/null -w '%{{http_code}} %{{time_total}}\\n' -X POST "
+                  f"-H 'content-type: application/json' --data-binary @{body_file} "
+                  f"{url}/v1/robots/{args.robot}/wrench; done")
+        posters = [subprocess.Popen(["bash", "-c", script], stdout=subprocess.PIPE, text=True)
+                   for _ in range(args.parallel)]
 
         threads = [threading.Thread(target=watch, daemon=True)]
-        threads += [threading.Thread(target=batch, daemon=True) for _ in range(args.parallel)]
         for t in threads:
             t.start()
         time.sleep(0.5)  # let the uploads start before the loaded phase is measured
         loaded = stream(url.replace("http", "ws"), args.robot, args.seconds, q, tau)
         stop.set()
-        for t in threads:
-            t.join(600)
+        threads[0].join(10)
+        for p in posters:  # the requests under way are cut off: their durations are not counted
+            p.terminate()
+        for p in posters:
+            out_text, _ = p.communicate(timeout=60)
+            for line in out_text.splitlines():
+                code, _, seconds = line.partition(" ")
+                if code.isdigit() and seconds:
+                    results.append((int(code), float(seconds)))
         load = os.getloadavg()[0]
         out = {"robot": args.robot, "body_mb": len(body) / 1e6, "parallel": args.parallel, "idle": idle,
                "loaded": loaded, "p99_ratio": loaded["p99_us"] / idle["p99_us"],

@@ -64,6 +64,8 @@ def loadtest(
     json_out: Annotated[Path | None, typer.Option("--json", help="results JSON (default runs/loadtest/"
                                                                  "<robot>-<transport>.json)")] = None,
     png: Annotated[Path | None, typer.Option("--png", help="latency histogram PNG (default beside the JSON)")] = None,
+    engine: Annotated[str, typer.Option("--engine", help="auto (the compiled generator when `make loadgen` built "
+                                                         "it, for WebSocket runs), c or python")] = "auto",
 ) -> None:
     """N concurrent simulated controllers against a service on loopback: round trip, misses, drops, server CPU."""
     from rich.console import Console
@@ -77,12 +79,24 @@ def loadtest(
     if url is not None and delay_ms:
         console.print("[red]error:[/red] --delay-ms applies to the service the load test starts; drop --url")
         raise typer.Exit(code=2)
+    if engine not in ("auto", "c", "python"):
+        console.print(f"[red]error:[/red] --engine {engine!r}: use auto, c or python")
+        raise typer.Exit(code=2)
+    from clients.loadtest import c_loadgen
+
+    if engine == "c" and (http or c_loadgen() is None):
+        console.print("[red]error:[/red] --engine c needs WebSocket runs (no --http) and `make loadgen` first")
+        raise typer.Exit(code=2)
+    if engine == "auto":
+        engine = "c" if not http and c_loadgen() is not None else "python"
+    if engine == "c":
+        framing = "json"  # the compiled generator speaks JSON
     json_path = json_out or Path("runs/loadtest") / f"{robot}-{transport}.json"
     png_path = png or json_path.with_suffix(".png")
     try:
         out = load_test(url, robot, parse_sessions(sessions), rate, duration, transport=transport, framing=framing,
                         limit=limit, probe_s=probe, registry=registry, delay_ms=delay_ms, json_path=json_path,
-                        png_path=png_path, log=lambda msg: console.print(msg, highlight=False))
+                        png_path=png_path, log=lambda msg: console.print(msg, highlight=False), engine=engine)
     except (ClientError, ValueError, RuntimeError) as exc:
         console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(code=2) from None

@@ -28,6 +28,7 @@ import contextlib
 import json
 import math
 import os
+import subprocess
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -320,12 +321,64 @@ def _new_loop() -> asyncio.AbstractEventLoop:
         return asyncio.new_event_loop()
 
 
+#: The compiled WebSocket load generator (`make loadgen`): epoll + timerfd, one thread, JSON framing.
+WSLOAD = Path(__file__).resolve().parent / "loadgen" / "wsload"
+
+
+def c_loadgen() -> Path | None:
+    """The compiled load generator when it is built, else None."""
+    return WSLOAD if WSLOAD.is_file() and os.access(WSLOAD, os.X_OK) else None
+
+
+def run_c(spec: LoadSpec, sample: dict[str, Any], server_pid: int | None) -> RunResult:
+    """One run with the compiled generator: every session sends `sample` (its q and tau or cur) each tick."""
+    exe = c_loadgen()
+    if exe is None:
+        raise ClientError("the compiled load generator is not built: run `make loadgen`")
+    u = urlparse(spec.url)
+    channels = {k: sample[k] for k in ("q", "tau", "cur") if k in sample}
+    body = json.dumps(channels, separators=(",", ":"))[1:-1]
+    cmd = [str(exe), u.hostname or "127.0.0.1", str(u.port or 80), spec.robot, str(spec.sessions),
+           f"{spec.rate_hz:g}", f"{spec.duration_s:g}", body]
+    cpu0 = proc_cpu_s(server_pid) if server_pid else None
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=spec.duration_s + 120)
+    cpu1 = proc_cpu_s(server_pid) if server_pid else None
+    if out.returncode != 0:
+        raise ClientError(f"the compiled load generator failed: {out.stderr.strip() or out.returncode}")
+    r = json.loads(out.stdout)
+    expected = int(round(spec.duration_s * spec.rate_hz)) * spec.sessions
+    period = 1.0 / spec.rate_hz
+    cpu_s = None if cpu0 is None or cpu1 is None else cpu1 - cpu0
+    answered = int(r["answers"])
+    p99 = float(r["rtt_p99_us"])
+    return RunResult(
+        sessions=spec.sessions, rate_hz=spec.rate_hz, duration_s=spec.duration_s, transport="ws", framing="json",
+        expected=expected, sent=int(r["sent"]), answered=answered, missing=max(expected - answered, 0),
+        rejected=int(r["errors"]), median_us=float(r["rtt_p50_us"]), p99_us=p99, p999_us=float(r["rtt_max_us"]),
+        max_us=float(r["rtt_max_us"]), deadline_misses=int(r["over_period"]), drops=0, reconnects=0,
+        late_sends=int(r["own_missed_ticks"]),
+        server_cpu_pct=None if cpu_s is None else 100.0 * cpu_s / spec.duration_s,
+        server_cpu_us_per_sample=None if cpu_s is None or not answered else cpu_s / answered * 1e6,
+        period_us=period * 1e6, p99_under_period=bool(p99 < period * 1e6),
+        notes=[f"compiled generator: own tick lateness p99 {r['own_late_p99_us']:.0f} us, "
+               f"{r['own_missed_ticks']} missed ticks, {r['own_cpu_us_per_sample']:.1f} us CPU per sample; "
+               f"service skipped {r['skipped']} samples ({r['skipped_frames']} late)"])
+
+
 class LoadTester:
-    """Runs load-test runs against one service (one client process, one event loop per run)."""
+    """Runs load-test runs against one service (one client process, one event loop per run).
+
+    engine "c" runs each WebSocket run with the compiled generator (`make loadgen`), "python" with asyncio.
+    """
 
     def __init__(self, url: str, robot: str, rate_hz: float | None = None, *, transport: str = "ws",
                  framing: str = "msgpack", server_pid: int | None = None, seed: int = 0, max_in_flight: int = 4,
-                 log: Callable[[str], None] | None = None):
+                 log: Callable[[str], None] | None = None, engine: str = "python"):
+        if engine not in ("python", "c"):
+            raise ValueError(f"engine {engine!r}: expected python or c")
+        if engine == "c" and transport != "ws":
+            raise ValueError("the compiled load generator speaks WebSocket only: drop --http or use --engine python")
+        self.engine = engine
         check_loopback(url)
         self.url = url.rstrip("/")
         self.robot = robot
@@ -350,7 +403,12 @@ class LoadTester:
     def run(self, sessions: int, duration_s: float) -> RunResult:
         spec = LoadSpec(self.url, self.robot, int(sessions), self.rate_hz, float(duration_s), self.transport,
                         self.framing, self.max_in_flight, self.seed)
-        res: RunResult = self._run(run_async(spec, self.prepared, self.plan, self.server_pid))
+        if self.engine == "c":
+            res = run_c(spec, self.prepared.samples[0], self.server_pid)
+            res.version = str(getattr(self.plan, "version", "") or "")
+            res.kind = str(getattr(self.plan, "kind", "") or "")
+        else:
+            res = self._run(run_async(spec, self.prepared, self.plan, self.server_pid))
         self.log(f"  {sessions:>3} sessions x {self.rate_hz:g} Hz, {duration_s:g} s: median {res.median_us:,.0f} us, "
                  f"p99 {res.p99_us:,.0f} us ({'under' if res.p99_under_period else 'over'} the period)")
         return res
@@ -487,7 +545,7 @@ def load_test(url: str | None, robot: str, sessions: Sequence[int | str], rate_h
               transport: str = "ws", framing: str = "msgpack", limit: int = 64, probe_s: float = 2.0,
               registry: Path | None = None, delay_ms: float = 0.0, json_path: Path | None = None,
               png_path: Path | None = None, log: Callable[[str], None] | None = None,
-              max_in_flight: int = 4, confirm_tries: int = 3) -> dict[str, Any]:
+              max_in_flight: int = 4, confirm_tries: int = 3, engine: str = "python") -> dict[str, Any]:
     """The whole load test: a loopback service (started in a subprocess unless url is given), the runs, the files."""
     from clients.server import ServerProcess
 
@@ -501,7 +559,8 @@ def load_test(url: str | None, robot: str, sessions: Sequence[int | str], rate_h
     try:
         check_loopback(url)
         tester = LoadTester(url, robot, rate_hz, transport=transport, framing=framing,
-                            server_pid=server.pid if server else None, log=log, max_in_flight=max_in_flight)
+                            server_pid=server.pid if server else None, log=log, max_in_flight=max_in_flight,
+                            engine=engine)
         log(f"service {url}, robot {robot}, {tester.rate_hz:g} Hz, {transport} ({framing}); server pid "
             f"{tester.server_pid or 'unknown'}")
         results: list[RunResult] = []

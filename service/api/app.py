@@ -74,6 +74,7 @@ def create_app(settings: Settings | None = None, registry: Any = None) -> FastAP
         try:
             yield
         finally:
+            state.batch_pool.close()
             if server is not None:
                 await server.stop(grace=1.0)
 

@@ -3,7 +3,9 @@
 When several sessions' samples are ready in the same event-loop turn (8 controllers at 1 kHz send at nearly the
 same instants, and a busy server sees its sockets pile up), they are estimated as one batch: a batched
 estimate costs far less per sample than single ones (numpy and Pinocchio per-call overheads are paid once). A
-sample waits at most one loop turn for company; a lone session never waits (it calls its estimator directly).
+sample waits at most one loop turn for company, or, with a collection window (`batch_window_us`, stated in the
+session info and the `wrench_batch_window_seconds` gauge), at most that long: staggered clients then share a
+batch too. A lone session never waits (it calls its estimator directly).
 Stateful estimators (Kalman filters, windows) keep per-session state and are never batched across sessions.
 
 Numbers are unchanged: estimators compute each row of a batch independently (the tests compare streamed
@@ -31,8 +33,9 @@ def _signature(inputs: JointInputs) -> tuple[bool, ...]:
 class Batcher:
     """One per bundle: sessions `submit` 1-sample inputs and await (estimate, row)."""
 
-    def __init__(self, bundle: Any):
+    def __init__(self, bundle: Any, window_s: float = 0.0):
         self.bundle = bundle
+        self.window_s = window_s
         self.sessions = 0
         self._pending: list[tuple[JointInputs, asyncio.Future[tuple[WrenchEstimate, int]]]] = []
         self._scheduled = False
@@ -52,7 +55,10 @@ class Batcher:
         self._pending.append((inputs, fut))
         if not self._scheduled:
             self._scheduled = True
-            loop.call_soon(self._run)
+            if self.window_s > 0:
+                loop.call_later(self.window_s, self._run)
+            else:
+                loop.call_soon(self._run)
         return fut
 
     def _run(self) -> None:

@@ -122,5 +122,8 @@ class ProtocolError(WrenchError):
 
 def reason(exc: BaseException) -> str:
     """Short machine-readable reason of an error: the class name in snake case (NonFiniteInput -> non_finite_input)."""
+    remote = getattr(exc, "reason_name", None)  # an error raised in a batch worker process keeps its reason
+    if isinstance(remote, str):
+        return remote
     name = type(exc).__name__.rstrip("_")
     return re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", name).lower()

@@ -7,10 +7,12 @@ import dataclasses
 import datetime as dt
 import hmac
 import time
+from collections.abc import AsyncIterator
 from typing import Any
 
 import numpy as np
 from fastapi import APIRouter, Depends, Request, Response
+from fastapi.responses import StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from service.api.codec import (
@@ -37,10 +39,9 @@ from service.api.schemas import (
     VersionList,
 )
 from service.api.state import estimate_locked
+from service.api.validate import check_estimate, token_transport
 from service.errors import WrenchError
 from service.estimators.base import JointInputs, WrenchEstimate
-from service.api.validate import check_estimate, token_transport
-from service.api.validate import check_estimate
 from service.estimators.contact import ContactAnswer, ContactSpec
 from service.estimators.jacobian import WEAK_DIRECTION_RATIO
 
@@ -127,6 +128,22 @@ async def contact_batch(bundle: Any, est: WrenchEstimate, q: np.ndarray, spec: C
     return await asyncio.to_thread(stage.answer, est, q, spec)
 
 
+#: A large answer is written in slices of this size: one write of tens of MB would copy it whole on the loop.
+ANSWER_SLICE_BYTES = 256 << 10
+
+
+def _chunked(out: bytes, media: str) -> Response:
+    if len(out) <= ANSWER_SLICE_BYTES:
+        return Response(out, media_type=media)
+    view = memoryview(out)
+
+    async def slices() -> AsyncIterator[bytes]:
+        for start in range(0, len(view), ANSWER_SLICE_BYTES):
+            yield bytes(view[start:start + ANSWER_SLICE_BYTES])
+
+    return StreamingResponse(slices(), media_type=media, headers={"content-length": str(len(out))})
+
+
 def _n_rows(obj: Any) -> int:
     """Samples in a decoded request (the length of q, or of the first batched channel); 1 for one sample."""
     if not isinstance(obj, dict):
@@ -139,8 +156,8 @@ def _n_rows(obj: Any) -> int:
 
 
 def _estimate_now(state: Any, robot: str, bundle: Any, estimator_bundle: Any, obj: Any, binary_out: bool,
-                  t0: float) -> tuple[bytes, str]:
-    """The encoded answer of a decoded request (estimated on `estimator_bundle`) and its media type."""
+                  t0: float) -> tuple[bytes, str, str, int]:
+    """(answer bytes, media type, model kind, samples) of a decoded request, estimated on `estimator_bundle`."""
     settings = state.settings
     metrics = state.metrics
     kind = bundle.manifest.kind
@@ -151,6 +168,7 @@ def _estimate_now(state: Any, robot: str, bundle: Any, estimator_bundle: Any, ob
     inputs = parsed.inputs
     est = estimate_locked(estimator_bundle, inputs)  # a stateful model: the batch is one fresh session
     contact = None if spec is None else estimator_bundle.contact.answer(est, inputs.q, spec)
+    check_estimate(est, contact, parsed.single)  # NaN/Inf out of the solve: a 422 naming it, never a success
     t2 = time.perf_counter()
     flags = est.flags | parsed.limit_flags
     if state.active_version(robot) != bundle.version:
@@ -169,15 +187,14 @@ def _estimate_now(state: Any, robot: str, bundle: Any, estimator_bundle: Any, ob
                 metrics.stage_seconds.labels(stage, robot, kind).observe(seconds)
     metrics.stage_seconds.labels("parse", robot, kind).observe(t1 - t0)
     metrics.stage_seconds.labels("estimate", robot, kind).observe(t2 - t1)
-    check_estimate(est, contact, parsed.single)  # NaN/Inf out of the solve: a 422 naming it, never a success
     metrics.stage_seconds.labels("serialise", robot, kind).observe(t3 - t2)
     metrics.request_seconds.labels(robot, kind).observe(t3 - t0)
     metrics.estimates.labels(robot, kind, "http").inc(est.n_samples)
-    return out, media
+    return out, media, kind, est.n_samples
 
 
 def _estimate_large(state: Any, robot: str, body: bytes, ctype: str, binary_out: bool,
-                    t0: float) -> tuple[bytes, str]:
+                    t0: float) -> tuple[bytes, str, str, int]:
     """`_estimate_now` for a large body, in a worker thread: decode, look up, estimate on the batch copy."""
     obj = loads_msgpack(body) if "msgpack" in ctype else loads_json(body)
     del body
@@ -283,13 +300,24 @@ def build_router(state: Any) -> APIRouter:
             if bundle is None:  # a load or a version lookup takes the registry's lock: off the loop
                 bundle = await asyncio.to_thread(state.bundle, robot, version)
             if _n_rows(obj) <= settings.large_batch_samples:
-                out, media = _estimate_now(state, robot, bundle, bundle, obj, binary_out, t0)
+                out, media, _, _ = _estimate_now(state, robot, bundle, bundle, obj, binary_out, t0)
                 return Response(out, media_type=media)
-        # A large request: parse, estimate and encode in a worker thread, on the bundle's own batch copy of the
-        # estimator (estimators are not thread-safe; the streams keep theirs); batch_workers at a time (memory).
+            del obj
+        # A large request: decoded, estimated and encoded away from the loop, batch_workers at a time (memory):
+        # in a worker process (service.api.batchpool: the GIL stays free for the streams), or with
+        # batch_process off in a worker thread on the bundle's own batch copy (estimators are not thread-safe).
         async with batch_slots:
-            out, media = await asyncio.to_thread(_estimate_large, state, robot, body, ctype, binary_out, t0)
-        return Response(out, media_type=media)
+            if settings.batch_process:
+                state.loaded_bundle(robot)  # an unknown robot: 404 here
+                active = state.active_version(robot)
+                out, media, kind, n, _ = await state.batch_pool.estimate(robot, active, body, ctype, binary_out)
+                del body
+                metrics.request_seconds.labels(robot, kind).observe(time.perf_counter() - t0)
+                metrics.estimates.labels(robot, kind, "http").inc(n)
+            else:
+                out, media, _, _ = await asyncio.to_thread(_estimate_large, state, robot, body, ctype, binary_out,
+                                                           t0)
+        return _chunked(out, media)
 
     # --- registry writes -------------------------------------------------------------------------------------------
     write_lock = asyncio.Lock()

@@ -56,6 +56,9 @@ class Settings(BaseSettings):
         default=256 << 10, gt=0, description="estimate request bodies above this size are parsed in a worker thread")
     batch_workers: int = Field(
         default=1, gt=0, description="large estimate requests served at once (others wait; bounds memory)")
+    batch_process: bool = Field(
+        default=True, description="serve large estimate requests in worker processes (else worker threads, "
+                                  "which hold the GIL while they decode and encode)")
     max_rate_hz: float = Field(default=10_000.0, gt=0, description="highest sample rate a hello may declare")
     drift_time_constant_s: float = Field(
         default=30.0, gt=0, description="default drift-tracking low-pass time constant, s")

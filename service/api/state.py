@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from service.api.batcher import Batcher
+from service.api.batchpool import BatchPool
 from service.api.codec import ParseLimits, RobotLimits, configure_parsing
 from service.api.errors import NotReady, TooManyFromClient, TooManySessions
 from service.api.metrics import Metrics, SessionMetrics
@@ -58,6 +59,7 @@ class ServiceState:
         self.sessions = 0  # streaming connections admitted and not yet closed (handshakes included)
         self._per_client: dict[str, int] = {}
         self._copies: dict[int, tuple[Any, Any]] = {}
+        self.batch_pool = BatchPool(settings)
         self._copy_lock = threading.Lock()
         self.ready: dict[str, dict[str, Any]] = {}
         self._robots: list[str] | None = None
@@ -128,7 +130,7 @@ class ServiceState:
         """The micro-batcher shared by the streaming sessions of one bundle (counted, see release_batcher)."""
         b = self._batchers.get(id(bundle))
         if b is None:
-            b = self._batchers[id(bundle)] = Batcher(bundle)
+            b = self._batchers[id(bundle)] = Batcher(bundle, self.settings.batch_window_us * 1e-6)
         b.sessions += 1
         return b
 

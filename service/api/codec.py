@@ -223,8 +223,11 @@ def joint_batch(value: Any, dof: int, what: str, bound: Bound | None = None) -> 
     """([N, dof] float64, whether the input was one sample) with the length and finiteness checked."""
     arr = _numbers(value, what)
     single = arr.ndim == 1
-    if single:
-        arr = arr[None, :]
+    if single:  # one sample: its errors name no sample index (the same text as a stream's)
+        if arr.shape[0] != dof:
+            raise JointCountMismatch(what, dof, arr.shape[0])
+        _check_finite(arr, what, bound)
+        return arr[None, :], True
     if arr.ndim != 2:
         raise ShapeError(what, f"[{dof}] or [N, {dof}]", arr.shape)
     if arr.shape[1] != dof:
@@ -290,12 +293,13 @@ class RobotLimits:
         """Boolean mask [N] of samples with a joint outside its limits."""
         return np.asarray(((q < self.lower) | (q > self.upper)).any(axis=1))
 
-    def refuse(self, q: np.ndarray, mask: np.ndarray) -> JointOutOfLimits:
+    def refuse(self, q: np.ndarray, mask: np.ndarray, single: bool = False) -> JointOutOfLimits:
+        """The error of the first sample of `mask` (`single`: one sample, whose message names no index)."""
         i = int(np.argmax(mask))
         row = q[i]
         j = int(np.argmax((row < self.lower) | (row > self.upper)))
         return JointOutOfLimits(self.joint_names[j], j, float(row[j]), float(self.lower[j] + 1e-9),
-                                float(self.upper[j] - 1e-9), i)
+                                float(self.upper[j] - 1e-9), None if single else i)
 
 
 @dataclass(frozen=True)
@@ -465,7 +469,7 @@ def parse_request(body: Any, limits: RobotLimits, policy: str, max_batch: int,
     t = None if tt is None else scalar_batch(tt, n, "t", bound=limits.bound("t"))
     outside = limits.outside(q) if body.get("q") is not None else np.zeros(n, dtype=bool)
     if outside.any() and policy == "refuse":
-        raise limits.refuse(q, outside)
+        raise limits.refuse(q, outside, single)
     inputs = JointInputs(q=q, qd=joints["qd"], qdd=joints["qdd"], tau=tau, cur=joints["cur"], gravity=gravity,
                          load_mass=load_mass, load_com=load_com, fap=fap, t=t, ft=ft,
                          tendon_pos=sensors["tendon_pos"], tendon_tension=sensors["tendon_tension"])

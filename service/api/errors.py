@@ -65,11 +65,12 @@ class BatchTooLarge(WrenchError):
 
 
 class JointOutOfLimits(WrenchError):
-    def __init__(self, joint: str, index: int, value: float, low: float, high: float, sample: int):
+    def __init__(self, joint: str, index: int, value: float, low: float, high: float, sample: int | None):
         self.joint = joint
+        where = "" if sample is None else f" (first at sample {sample})"
         super().__init__(
-            f"q: joint {joint} (index {index}) is {value:.6g}, outside its limits [{low:.6g}, {high:.6g}] "
-            f"(first at sample {sample}); the service refuses out-of-limit samples (joint_limit_policy=refuse)"
+            f"q: joint {joint} (index {index}) is {value:.6g}, outside its limits [{low:.6g}, {high:.6g}]"
+            f"{where}; the service refuses out-of-limit samples (joint_limit_policy=refuse)"
         )
 
 

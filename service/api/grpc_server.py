@@ -97,7 +97,7 @@ def _rows(values: Any, n: int, width: int, what: str, allow_one: bool) -> np.nda
         if n == 1 and not allow_one:
             raise JointCountMismatch(what, width, arr.size)
         raise ShapeError(what, f"{n}*{width} values" + (f" or {width}" if allow_one else ""), (arr.size,))
-    return arr.reshape(n, width)
+    return arr if n == 1 else arr.reshape(n, width)  # one sample: checked (and named) as HTTP checks one
 
 
 class WrenchServicer(pb_grpc.WrenchServicer):

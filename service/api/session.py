@@ -447,7 +447,7 @@ class StreamSession:
                 if v < lo or v > hi:
                     if self.policy == "refuse":
                         q = fields["q"]
-                        raise self.limits.refuse(q, np.ones(1, dtype=bool))
+                        raise self.limits.refuse(q, np.ones(1, dtype=bool), single=True)
                     flags = FLAG_JOINT_LIMIT
                     break
         if t is not None:

@@ -95,7 +95,7 @@ def test_joint_outside_limits_refused_when_configured(settings, registry):
         r = c.post(URL, json={"q": q, "tau": TAU})
     assert r.status_code == 422
     assert r.json() == {"error": "joint_out_of_limits", "detail": (
-        "q: joint A4 (index 3) is 3.5, outside its limits [-2.0944, 2.0944] (first at sample 0); the service "
+        "q: joint A4 (index 3) is 3.5, outside its limits [-2.0944, 2.0944]; the service "
         "refuses out-of-limit samples (joint_limit_policy=refuse)")}
 
 
@@ -109,7 +109,7 @@ INF_BATCH = json.dumps({"q": [Q, Q], "tau": [TAU, [1, 2, 3, float("inf"), 5, 6, 
     ({"q": Q, "tau": TAU + [1.0]}, 422, "joint_count_mismatch",
      "tau: expected 7 joint values, got 8; check the robot id and joint order"),
     (NAN_BODY, 422, "non_finite_input",
-     "q contains NaN or Inf (first at sample 0); drop or repair those samples before estimating"),
+     "q contains NaN or Inf; drop or repair those samples before estimating"),
     (INF_BATCH, 422, "non_finite_input",
      "tau contains NaN or Inf (first at sample 1); drop or repair those samples before estimating"),
     (json.dumps({"q": Q, "tau": TAU, "g": [0, 0, float("-inf")]}), 422, "non_finite_input",

@@ -72,7 +72,7 @@ def test_grpc_unary_equals_estimator(live, iiwa_samples):
     ({"robot": "iiwa7", "q": Q[:6], "tau": TAU}, grpc.StatusCode.INVALID_ARGUMENT,
      "q: expected 7 joint values, got 6; check the robot id and joint order"),
     ({"robot": "iiwa7", "q": Q, "tau": [float("nan")] * 7}, grpc.StatusCode.INVALID_ARGUMENT,
-     "tau contains NaN or Inf (first at sample 0); drop or repair those samples before estimating"),
+     "tau contains NaN or Inf; drop or repair those samples before estimating"),
     ({"robot": "nope", "q": Q, "tau": TAU}, grpc.StatusCode.NOT_FOUND, None),
     ({"robot": "iiwa7", "version": "zz-1", "q": Q, "tau": TAU}, grpc.StatusCode.NOT_FOUND, None),
 ])

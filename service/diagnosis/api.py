@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import re
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,11 +19,11 @@ from typing import Any
 import numpy as np
 
 from service.diagnosis.blas import single_threaded_blas
-from service.diagnosis.breakdown import Regions, breakdown, top_cells
+from service.diagnosis.breakdown import Regions, breakdown, top_cells, velocity_reference
 from service.diagnosis.candidates import IDENTIFIABLE_FRACTION, Pool, build_candidates, build_context
 from service.diagnosis.data import DiagnosisError, Prepared, prepare
 from service.diagnosis.fit import Grams
-from service.diagnosis.selection import MIN_GAIN, MIN_T, Selection, Selector, Term
+from service.diagnosis.selection import MIN_GAIN, MIN_T, Selection, Selector, Term, Twin
 from service.diagnosis.shape import joint_shapes, widen
 from service.diagnosis.shrink import WrenchCheck, residual_rms, sensing_gain
 from service.recordings import Recording
@@ -61,6 +62,8 @@ class DiagnosisReport:
 
     data: dict[str, Any]
     arrays: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    #: The named effects as fitted (for `predict_other`); not written to the report files.
+    terms: list[Term] = field(default_factory=list, repr=False)
 
     @property
     def named(self) -> list[str]:
@@ -96,22 +99,25 @@ def _load_bundle(bundle: Any, robot: Robot) -> Any:
 
 def diagnose(real: Recording, robot: Robot | str, sim: Recording | None = None, bundle: Any = None,
              holdout: float = 0.3, seed: int = 0, *, max_rows: int = 20_000, static: bool | None = None,
-             min_gain: float = MIN_GAIN, min_t: float = MIN_T) -> DiagnosisReport:
+             min_gain: float = MIN_GAIN, min_t: float = MIN_T,
+             progress: Callable[[str, float], None] | None = None) -> DiagnosisReport:
     """Diagnose the gap between a real recording and the nominal model of `robot` (see the module docstring).
 
     real: the measured recording; sim: the matching simulated recording (row by row), otherwise the nominal model is
     simulated on the real recording's poses, motion, gravity and payload; bundle: a bundle directory or loaded
     bundle whose estimator's wrench error is broken down and compared (default: the model-based PFEM); holdout:
     fraction of the time blocks kept for the before/after numbers; static: force the static/moving reading (auto by
-    default: static when every recorded joint velocity is zero).
+    default: static when every recorded joint velocity is zero); progress(stage, fraction done) is called as the
+    stages (prepare, fit, selection, held-out check, report) go.
     """
     with single_threaded_blas():
         return _diagnose(real, robot, sim, bundle, holdout, seed, max_rows=max_rows, static=static,
-                         min_gain=min_gain, min_t=min_t)
+                         min_gain=min_gain, min_t=min_t, progress=progress or (lambda stage, done: None))
 
 
 def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle: Any, holdout: float, seed: int, *,
-              max_rows: int, static: bool | None, min_gain: float, min_t: float) -> DiagnosisReport:
+              max_rows: int, static: bool | None, min_gain: float, min_t: float,
+              progress: Callable[[str, float], None]) -> DiagnosisReport:
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
 
@@ -126,8 +132,10 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
         robot = get_robot(robot)
     loaded = _load_bundle(bundle, robot)
     t0 = time.perf_counter()
+    progress("prepare: nominal model on the recording", 0.0)
     prep = prepare(real, robot, sim=sim, holdout=holdout, seed=seed, max_rows=max_rows, static=static)
     t0 = lap("prepare", t0)
+    progress("breakdown of the gap", 0.05)
     regions = Regions(prep)
     wcheck = WrenchCheck(prep, loaded)
     werr = wcheck.nominal_error()
@@ -137,6 +145,7 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
     bd_before["wrench_estimator"] = wcheck.name
     bd_before["wrench_excluded_near_singular"] = int((~wcheck.ok).sum())
     t0 = lap("breakdown", t0)
+    progress("fit: candidate columns", 0.1)
     ctx = build_context(prep)
     pool = Pool(ctx.R, prep.dof, prep.factor)
     cands, unavailable = build_candidates(ctx, pool)
@@ -144,9 +153,13 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
     del pool
     t0 = lap("candidates", t0)
     selector = Selector(prep, cands, grams, min_gain=min_gain, min_t=min_t)
+    selector.on_step = lambda k: progress(f"selection: step {k}", 0.2 + 0.6 * (1 - 0.7 ** k))
     sel = selector.run()
-    sel = _confirm(selector, sel, prep)
     t0 = lap("selection", t0)
+    progress("held-out check", 0.85)
+    sel = _confirm(selector, sel, prep)
+    t0 = lap("held-out check", t0)
+    progress("report: shrink, wrench check, intervals", 0.9)
     named_effects = [_describe(t, sel, prep) for t in sel.terms]
     shapes = joint_shapes(prep, sel.terms, sel.residual)
     widen(named_effects, shapes)
@@ -159,8 +172,15 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
     hold_rows = np.flatnonzero(prep.holdout)
     bd_after = breakdown(regions, after[hold_rows], hold_rows, prep.unit)
     t0 = lap("shrink", t0)
+    progress("report", 0.97)
     settling = _settling(prep, sel.terms)
     verdict = _verdict(prep, shrink, bd_after, named_effects, settling)
+    other_shape = [sh for sh in shapes.values() if not sh["twin_shape_accepted"] and sh["joint"] in verdict["joints"]]
+    if other_shape:
+        verdict["text"] += ". At " + ", ".join(
+            f"{sh['joint']} the friction's sign transition is not the twin's tanh(qd / 0.001): best "
+            f"{sh['best_shape']}(qd / {sh['best_transition']:g})" for sh in other_shape) + \
+            "; the remainder there is largely that shape (the named levels and their intervals are fitted with it)"
     ranking = [_rank_row(s, cands, prep) for s in sel.ranking]
     data: dict[str, Any] = {
         "robot": robot.id,
@@ -210,13 +230,44 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
         "verdict": verdict,
         "notes": prep.notes + [
             "noise, quantisation, current ripple and commutation are not candidates: the first two are the sensor "
-            "floor (zero-mean, random), the last two are outside the issue's list of effects",
+            "floor (zero-mean, random); the last two (and gear-mesh ripple) are periodic in the motor angle, which "
+            "the diagnosis has no model of: where they matter they stay in the remainder, reported as unexplained",
         ],
         "timing_s": timings | {"total": round(time.perf_counter() - t_start, 3)},
     }
     arrays = _plot_arrays(prep, after) | {"holdout": prep.holdout, "nominal": prep.nominal,
                                           "prediction": sel.prediction}
-    return DiagnosisReport(data, arrays)
+    return DiagnosisReport(data, arrays, list(sel.terms))
+
+
+def predict_other(report: DiagnosisReport, rec: Recording, robot: Robot) -> dict[str, Any]:
+    """The named effects, as fitted, on another recording of the same robot (whole trajectories not fitted).
+
+    The twin with the fitted effects is re-simulated on `rec`'s own motion; every row of `rec` counts. Returns the
+    residual RMS per joint of the nominal model and of the twin with the effects, and the shrink (1 - after/before),
+    per joint and over all joints.
+    """
+    with single_threaded_blas():
+        prep = prepare(rec, robot, holdout=0.3, seed=0, max_rows=20_000)
+        before = prep.residual
+        if report.terms:
+            ctx = build_context(prep)
+            cands, _ = build_candidates(ctx, Pool(ctx.R, prep.dof, prep.factor))
+            by_name = {c.name: c for c in cands}
+            terms = [Term(by_name[t.cand.name], t.choice, t.gridvals, t.theta.copy(), t.mask.copy(), t.grid_std)
+                     for t in report.terms if t.cand.name in by_name]
+            after = prep.measured - Twin(prep).predict(terms)
+        else:
+            after = before
+    b = np.sqrt(np.mean(before**2, axis=0))
+    a = np.sqrt(np.mean(after**2, axis=0))
+    tb, ta = float(np.sqrt(np.mean(before**2))), float(np.sqrt(np.mean(after**2)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        shrink = np.where(b > 0, 1.0 - a / b, 0.0)
+    return {"rows": prep.n, "unit": list(prep.unit), "before_rms": b.tolist(), "after_rms": a.tolist(),
+            "shrink": shrink.tolist(), "total_before_rms": tb, "total_after_rms": ta,
+            "total_shrink": 1.0 - ta / tb if tb > 0 else 0.0,
+            "noise_floor": None if prep.noise is None else [float(v) for v in prep.noise]}
 
 
 def _spread(draws: np.ndarray | None, p: int) -> np.ndarray:
@@ -516,5 +567,5 @@ def _plot_arrays(prep: Prepared, after: np.ndarray) -> dict[str, np.ndarray]:
     step = max(1, int(np.ceil(len(hold) / PLOT_POINTS)))
     idx = hold[::step]
     return {"t": prep.t[idx], "qd": prep.qd[idx], "before": prep.residual[idx], "after": after[idx],
-            "vlimit": prep.robot.velocity_limit.astype(float), "unit": np.array(prep.unit),
+            "vlimit": velocity_reference(prep)[0], "unit": np.array(prep.unit),
             "static": np.array(prep.static)}

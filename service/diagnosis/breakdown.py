@@ -3,7 +3,8 @@
 Every dimension partitions the squared gap: by joint (sum over samples of r_j²), by wrench axis (forces and
 moments each partition their own squared error, N² and N²·m²), and by region — reach bins (shoulder-to-wrist
 distance over the largest reach), Jacobian condition-number bins, joint-velocity bands (|qd| over the velocity
-limit, the first band the near-zero one), direction of motion, payload level, base orientation group (gravity
+limit, or over the recorded motion's 99th-percentile speed where the limit is a placeholder: `velocity_reference`; the
+first band the near-zero one), direction of motion, payload level, base orientation group (gravity
 vectors clustered within 2°), and time (episodes, or ten time bins). Velocity and direction are per joint: each
 (sample, joint) residual falls in the band of that joint's own velocity. Shares within a dimension sum to 1; cells
 are sorted largest first, with their share of the samples beside them.
@@ -34,7 +35,8 @@ class Regions:
         q = prep.q
         self.reach = phys.reach(q) / max(phys.max_reach(), 1e-9)
         self.cond = phys.condition_number(q)
-        self.vrel = np.abs(prep.qd) / robot.velocity_limit
+        self.vref, self.vref_source = velocity_reference(prep)
+        self.vrel = np.abs(prep.qd) / self.vref
         self.qd = prep.qd
         self.static = prep.static
         self.load = prep.load_mass
@@ -49,6 +51,26 @@ class Regions:
             self.time = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, 9)
             self.time_labels = [f"t {edges[k]:.0f}-{edges[k + 1]:.0f} s" for k in range(10)]
         self.dof = prep.dof
+
+
+def velocity_reference(prep: Any) -> tuple[np.ndarray, list[str]]:
+    """Per joint: the speed the velocity bands are fractions of (rad/s or m/s), and where it comes from.
+
+    The velocity limit, unless it is a placeholder (>= PLACEHOLDER_VELOCITY, a URDF's 1000 rad/s, or none): then the
+    99th percentile of the recorded |qd|, so the bands describe the motion actually recorded.
+    """
+    from service.robots.sidecar import PLACEHOLDER_VELOCITY
+
+    limit = np.asarray(prep.robot.velocity_limit, float)
+    recorded = np.percentile(np.abs(prep.qd), 99, axis=0) if prep.n else np.zeros(prep.dof)
+    ref, src = limit.copy(), []
+    for j in range(prep.dof):
+        if not (0.0 < limit[j] < PLACEHOLDER_VELOCITY) and recorded[j] > 0:
+            ref[j] = recorded[j]
+            src.append(f"recorded 99th percentile {recorded[j]:.3g} (the limit {limit[j]:g} is a placeholder)")
+        else:
+            src.append("velocity limit")
+    return np.maximum(ref, 1e-12), src
 
 
 def cluster_gravity(g: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -136,8 +158,11 @@ def breakdown(regions: Regions, resid: np.ndarray, rows: np.ndarray, unit: tuple
     out["condition_number"] = _cells(lab, names, per_sample, extra)
     # Per-joint dimensions: each (sample, joint) residual by that joint's velocity band / direction.
     vrel = regions.vrel[rows]
-    vlab, vnames = _bins(vrel.reshape(-1), VELOCITY_EDGES, "|qd| {a:.0%}-{b:.0%} of limit")
-    vnames[0] = "|qd| < 1% of limit (near zero)"
+    of = "limit" if all(s == "velocity limit" for s in regions.vref_source) else "reference"
+    vlab, vnames = _bins(vrel.reshape(-1), VELOCITY_EDGES, "|qd| {a:.0%}-{b:.0%} of " + of)
+    vnames[0] = f"|qd| < 1% of {of} (near zero)"
+    out["velocity_reference"] = [{"joint": f"j{j + 1}", "speed": float(regions.vref[j]), "source": src}
+                                 for j, src in enumerate(regions.vref_source)]
     out["velocity"] = _cells(vlab, vnames, r2.reshape(-1), {}, np.ones(r2.size))
     qd = regions.qd[rows]
     still = vrel < VELOCITY_EDGES[1]

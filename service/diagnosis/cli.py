@@ -51,8 +51,18 @@ def diagnose_cmd(
         # The Robot itself: a recording without robot metadata takes it, one that names a robot must be it.
         rec = load_recording(real, robot=robot)
         sim_rec = load_recording(sim, robot=robot) if sim is not None else None
-        with console.status("diagnosing ..."):
-            report = diagnose(rec, robot, sim=sim_rec, bundle=bundle, holdout=holdout, seed=seed, static=static)
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        with Progress(TextColumn("diagnose"), BarColumn(), TextColumn("{task.percentage:>3.0f} %"),
+                      TimeElapsedColumn(), TextColumn("{task.description}"), console=console) as bar:
+            task = bar.add_task("", total=1.0)
+
+            def progress(stage: str, done: float) -> None:
+                bar.update(task, completed=done, description=stage)
+
+            report = diagnose(rec, robot, sim=sim_rec, bundle=bundle, holdout=holdout, seed=seed, static=static,
+                              progress=progress)
+            bar.update(task, completed=1.0, description="done")
         paths = report.write(out)
     except WrenchError as exc:
         console.print(f"[red]error:[/red] {exc}")
@@ -65,9 +75,11 @@ def _print_summary(d: dict) -> None:
     from service.diagnosis.data import derivation_text
 
     rec = d["recording"]
-    if rec.get("derived") and rec.get("derivation") is not None:
-        console.print(f"derived from the joint positions: {', '.join(rec['derived'])} "
-                      f"({derivation_text(rec['derivation'])})")
+    if rec.get("derived"):
+        how = derivation_text(rec["derivation"]) if rec.get("derivation") is not None else "numerically"
+        console.print(f"derived from the joint positions: {', '.join(rec['derived'])} ({how})")
+    else:
+        console.print("qd and qdd: as recorded" if not rec.get("static") else "static recording: qd = qdd = 0")
     v = d["verdict"]
     console.print(f"[bold]{v['status']}[/bold]: {v['text']}")
     if d["effects"]:
@@ -95,8 +107,22 @@ def _print_summary(d: dict) -> None:
         s.add_row(f"j{k + 1}", f"{b:.4g}", f"{a:.4g}", f"{100 * f:.1f} %", u)
     console.print(s)
     w = d["wrench"]
-    console.print(f"wrench error ({w['estimator']}): force {w['force_before_rms']:.4g} -> {w['force_after_rms']:.4g} N,"
-                  f" moment {w['moment_before_rms']:.4g} -> {w['moment_after_rms']:.4g} N·m")
+    if w.get("available", True):
+        console.print(f"wrench error ({w['estimator']}): force {w['force_before_rms']:.4g} -> "
+                      f"{w['force_after_rms']:.4g} N, moment {w['moment_before_rms']:.4g} -> "
+                      f"{w['moment_after_rms']:.4g} N·m")
+    else:
+        console.print(f"wrench error ({w['estimator']}): not available: {w['reason']}")
+    nf = d["noise_floor"]
+    if nf["per_joint"] is not None:
+        console.print("noise floor: " + ", ".join(f"j{k + 1} {v:.3g} {u}" for k, (v, u) in
+                                                  enumerate(zip(nf["per_joint"], nf["unit"], strict=True))))
+    tt = Table(title="time per stage")
+    tt.add_column("stage")
+    tt.add_column("s", justify="right")
+    for k, v in d["timing_s"].items():
+        tt.add_row(k, f"{v:.2f}")
+    console.print(tt)
 
 
 @app.command("selftest")

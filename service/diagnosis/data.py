@@ -149,7 +149,11 @@ def estimate_noise(residual: np.ndarray, episode_rows: list[np.ndarray]) -> np.n
         return np.zeros(residual.shape[1])
     d2 = np.concatenate(parts)
     mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
-    return 1.4826 * mad / np.sqrt(6.0)
+    est = 1.4826 * mad / np.sqrt(6.0)
+    # A quantised channel at a high rate has most second differences exactly 0 (MAD 0): the RMS of the second
+    # differences is then the estimate (an upper bound: sparse jumps count too).
+    rms = np.sqrt(np.mean(d2**2, axis=0)) / np.sqrt(6.0)
+    return np.where(mad > 0, est, rms)
 
 
 def sensor_floor(robot: Robot, kind: str) -> np.ndarray | None:

@@ -100,7 +100,12 @@ def _plots(report: Any) -> dict[str, bytes]:
     ax.bar(x - 0.2, d["shrink"]["before_rms"], 0.4, label="nominal model")
     ax.bar(x + 0.2, d["shrink"]["after_rms"], 0.4, label="with fitted effects")
     if d["shrink"].get("noise_floor") is not None:
-        ax.plot(x, d["shrink"]["noise_floor"], "k_", markersize=18, label="noise floor")
+        # A dashed step per joint, drawn over the bars (a marker alone vanished where the floor is small).
+        nf = np.asarray(d["shrink"]["noise_floor"], float)
+        ax.hlines(nf, x - 0.45, x + 0.45, colors="crimson", linestyles="--", linewidth=1.6, zorder=3,
+                  label="noise floor")
+        if np.all(nf > 0) and np.max(d["shrink"]["before_rms"]) > 30 * np.min(nf):
+            ax.set_yscale("log")
     ax.set_xticks(x, [f"j{k + 1}" for k in range(n)])
     ax.set_ylabel(f"held-out residual RMS ({'/'.join(sorted(set(unit)))})")
     ax.legend(fontsize=8)
@@ -121,6 +126,8 @@ def _plots(report: Any) -> dict[str, bytes]:
 
     fig, axes = plt.subplots(1, len(order), figsize=(3.2 * len(order), 2.8), squeeze=False)
     vlim = a["vlimit"]
+    refs = d["breakdown"].get("velocity_reference") or [{"source": "velocity limit"}] * len(vlim)
+    ref_label = ["velocity limit" if r["source"] == "velocity limit" else "recorded speed (p99)" for r in refs]
     for ax, j in zip(axes[0], order, strict=True):
         v = a["qd"][:, j] / vlim[j]
         edges = np.linspace(-1, 1, 41) if np.ptp(v) > 0 else np.array([-1e-9, 1e-9])
@@ -129,7 +136,7 @@ def _plots(report: Any) -> dict[str, bytes]:
         for arr, lab in ((before, "nominal"), (after, "with effects")):
             m = np.array([arr[idx == k, j].mean() if np.any(idx == k) else np.nan for k in range(len(mid))])
             ax.plot(mid, m, "-", label=lab)
-        ax.set_xlabel(f"qd_{j + 1} / velocity limit")
+        ax.set_xlabel(f"qd_{j + 1} / {ref_label[j]}")
         ax.set_ylabel(f"mean residual ({unit[j]})")
         ax.set_title(f"j{j + 1}", fontsize=9)
     axes[0, 0].legend(fontsize=8)
@@ -233,6 +240,10 @@ def _html(d: dict[str, Any], pngs: dict[str, bytes], plot_error: str) -> str:
                                                             ("share", "share"), ("rms", "RMS"), ("unit", "unit")],
                             pct=("share",)))
     parts.append(img("breakdown"))
+    odd = [r for r in d["breakdown"].get("velocity_reference", []) if r["source"] != "velocity limit"]
+    if odd:
+        parts.append("<p class='note'>Velocity bands relative to the motion recorded at "
+                     + "; ".join(f"{r['joint']}: {html.escape(r['source'])}" for r in odd) + ".</p>")
     for dim in ("reach", "condition_number", "velocity", "direction", "payload", "base_orientation", "time"):
         cells = d["breakdown"].get(dim, [])
         if not cells:
@@ -289,11 +300,15 @@ def _html(d: dict[str, Any], pngs: dict[str, bytes], plot_error: str) -> str:
     parts.append(img("residual_time"))
     parts.append(img("residual_velocity"))
     w = d["wrench"]
-    parts.append(f"<p>Downstream: {html.escape(w['estimator'])}, against {html.escape(w['truth'])}, "
-                 f"{w['rows']:,} held-out rows ({w['excluded_near_singular']:,} near-singular left out). Force error "
-                 f"RMS {w['force_before_rms']:.4g} → {w['force_after_rms']:.4g} N, moment {w['moment_before_rms']:.4g}"
-                 f" → {w['moment_after_rms']:.4g} N·m.</p>")
-    parts.append(img("wrench"))
+    if w.get("available", True):
+        parts.append(f"<p>Downstream: {html.escape(w['estimator'])}, against {html.escape(w['truth'])}, "
+                     f"{w['rows']:,} held-out rows ({w['excluded_near_singular']:,} near-singular left out). Force "
+                     f"error RMS {w['force_before_rms']:.4g} → {w['force_after_rms']:.4g} N, moment "
+                     f"{w['moment_before_rms']:.4g} → {w['moment_after_rms']:.4g} N·m.</p>")
+        parts.append(img("wrench"))
+    else:
+        parts.append(f"<p>Downstream wrench check ({html.escape(w['estimator'])}): not available: "
+                     f"{html.escape(w['reason'])}.</p>")
     parts.append("<h2>What remains</h2>")
     parts.append(f"<p>{html.escape(v['text'])}.</p>")
     if d["remainder"]["top_cells"]:
@@ -304,12 +319,20 @@ def _html(d: dict[str, Any], pngs: dict[str, bytes], plot_error: str) -> str:
     parts.append(_table(d["remainder"]["breakdown"]["joint"], [("cell", "joint"), ("share", "share"),
                                                                ("rms", "RMS"), ("unit", "unit")], pct=("share",)))
     nf = d["noise_floor"]
-    parts.append(f"<p>Noise floor: {_fmt(nf['per_joint'])} ({html.escape(nf['method'])}).</p>")
+    if nf["per_joint"] is None:
+        parts.append(f"<p>Noise floor: unknown ({html.escape(nf['method'])}).</p>")
+    else:
+        parts.append(f"<p>Noise floor per joint ({html.escape(nf['method'])}):</p>")
+        parts.append(_table([{"joint": f"j{k + 1}", "floor": v, "unit": u} for k, (v, u) in
+                             enumerate(zip(nf["per_joint"], nf["unit"], strict=True))],
+                            [("joint", "joint"), ("floor", "noise std"), ("unit", "unit")]))
     if plot_error:
         parts.append(f"<p class='note'>{html.escape(plot_error)}</p>")
     for note in d["notes"]:
         parts.append(f"<p class='note'>{html.escape(note)}</p>")
-    parts.append(f"<p class='note'>timing: {html.escape(json.dumps(d['timing_s']))}</p>")
+    parts.append("<p class='note'>Time per stage:</p>")
+    parts.append(_table([{"stage": k, "seconds": f"{v:.2f}"} for k, v in d["timing_s"].items()],
+                        [("stage", "stage"), ("seconds", "s")]))
     style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
              "table{border-collapse:collapse;margin:.5em 0;font-size:90%}td,th{border:1px solid #ccc;"
              "padding:2px 6px;text-align:right}th{background:#eee}td:first-child{text-align:left}"

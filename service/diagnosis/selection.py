@@ -20,6 +20,7 @@ against the others, or it is dropped. Weights: each joint counts by the mean squ
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -216,6 +217,7 @@ class Selector:
         self.fitted_before_relinearising = False
         #: (effect, joint or None) withdrawn as non-physical or by the held-out check: not offered again.
         self.excluded: set[tuple[str, int | None]] = set()
+        self.on_step: Callable[[int], None] = lambda k: None  # progress: forward step k is being scored
         self.twin = Twin(prep)
         B = grams.B
         blk = prep.block[prep.rows]
@@ -382,6 +384,7 @@ class Selector:
         rows = prep.rows
         first = len(steps)
         for step in range(first, first + self.max_steps):
+            self.on_step(step + 1)
             r = prep.measured - pred
             w = weights_for(r[rows], self.fit_rows, self.floor)
             self.grams.set_residual(r[rows])

@@ -8,6 +8,7 @@ squares for every shape of the family
 
     s(qd) = tanh(qd / v), (2 / pi) arctan(qd / v) or clip(qd / v, -1, 1), v in TRANSITIONS (rad/s or m/s),
     Stribeck decay exp(-(|qd| / vs)^d), d in (1, 2) (Tustin's exponential, Gaussian), vs around the fitted one,
+    and as structures: a viscous term the selection did not name, a Stribeck dip beside a named Coulomb level,
 
 on the fitting part of the recording, the target being what the named friction laws explain there plus what is
 left. Shapes whose weighted SSE is within DELTA_CHI2 (chi² with the residual's own variance, inflated for its
@@ -32,6 +33,8 @@ TRANSITIONS = (2.5e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1, 2e-1)
 SHAPES = ("tanh", "arctan", "ramp")
 #: Stribeck velocity multipliers tried about the fitted one, and the decay exponents.
 VS_FACTORS = (0.5, 0.7, 1.0, 1.4, 2.0)
+#: Stribeck velocities (rad/s or m/s) of a dip tried beside a named Coulomb level.
+DIP_VS = (0.01, 0.02, 0.05, 0.1, 0.2)
 DECAYS = (1.0, 2.0)
 #: Shapes within this chi² of the best are kept (two standard errors on one shape parameter).
 DELTA_CHI2 = 4.0
@@ -56,7 +59,9 @@ class Fit:
     vs: float
     sse: float
     coef: dict[str, float]  # parameter key -> value (N·m, N·m·s/rad)
-    se: dict[str, float]
+    se: dict[str, float]  # per unit residual std
+    extra_viscous: bool = False  # a viscous term the selection did not name, added here
+    dip: tuple[float, float] | None = None  # (decay, vs) of a Stribeck dip beside a named Coulomb level
 
 
 def _fit(X: np.ndarray, y: np.ndarray, keys: list[str]) -> tuple[float, np.ndarray, np.ndarray]:
@@ -115,31 +120,38 @@ def joint_shapes(prep: Prepared, terms: list[Any], residual: np.ndarray) -> dict
         q = qd[fit]
         fits: list[Fit] = []
         strib = [(d, vs0 * k) for d in DECAYS for k in VS_FACTORS] if vs0 is not None else [(2.0, 0.0)]
-        for shape in SHAPES:
-            for v in TRANSITIONS:
-                s = sign_shape(q, shape, v)
-                for d, vs in strib:
-                    cols, keys = [], []
-                    if "coulomb" in laws:
-                        cols.append(s)
-                        keys.append(f"coulomb.j{j + 1}")
-                    if "stribeck" in laws:
-                        cols += [s, s * np.exp(-((np.abs(q) / vs) ** d))]
-                        keys += [f"stribeck.fc_j{j + 1}", f"stribeck.dfs_j{j + 1}"]
-                    if "viscous" in laws:
-                        cols.append(q)
-                        keys.append(f"viscous.j{j + 1}")
-                    X = np.stack(cols, axis=1) / f
-                    if np.linalg.matrix_rank(X) < X.shape[1]:
-                        continue
-                    sse, coef, se_unit = _fit(X, y, keys)
-                    c = dict(zip(keys, coef.tolist(), strict=True))
-                    u = dict(zip(keys, se_unit.tolist(), strict=True))
-                    if "stribeck" in laws:  # report the breakaway level fs = fc + dfs
-                        c[f"stribeck.fs_j{j + 1}"] = c[f"stribeck.fc_j{j + 1}"] + c[f"stribeck.dfs_j{j + 1}"]
-                        u[f"stribeck.fs_j{j + 1}"] = float(np.hypot(u[f"stribeck.fc_j{j + 1}"],
-                                                                    u[f"stribeck.dfs_j{j + 1}"]))
-                    fits.append(Fit(shape, v, d, vs, sse, c, u))
+        # Structure too: a viscous term not named may still be there beside a shape change (left out, the levels
+        # absorb it).
+        # And a Coulomb level may be the sliding level of a Stribeck curve whose dip the selection did not name.
+        structures = [(False, None)] + ([(True, None)] if "viscous" not in laws else [])
+        if "coulomb" in laws and "stribeck" not in laws:
+            structures += [(visc, (dd, vv)) for visc, _ in list(structures) for dd in DECAYS for vv in DIP_VS]
+        for shape, v, (d, vs), (add_visc, dip) in ((a, b, c, e) for a in SHAPES for b in TRANSITIONS
+                                                   for c in strib for e in structures):
+            s = sign_shape(q, shape, v)
+            cols, keys = [], []
+            if "coulomb" in laws:
+                cols.append(s)
+                keys.append(f"coulomb.j{j + 1}")
+                if dip is not None:
+                    cols.append(s * np.exp(-((np.abs(q) / dip[1]) ** dip[0])))
+                    keys.append(f"dip.j{j + 1}")
+            if "stribeck" in laws:
+                cols += [s, s * np.exp(-((np.abs(q) / vs) ** d))]
+                keys += [f"stribeck.fc_j{j + 1}", f"stribeck.dfs_j{j + 1}"]
+            if "viscous" in laws or add_visc:
+                cols.append(q)
+                keys.append(f"viscous.j{j + 1}")
+            X = np.stack(cols, axis=1) / f
+            if np.linalg.matrix_rank(X) < X.shape[1]:
+                continue
+            sse, coef, se_unit = _fit(X, y, keys)
+            c = dict(zip(keys, coef.tolist(), strict=True))
+            u = dict(zip(keys, se_unit.tolist(), strict=True))
+            if "stribeck" in laws:  # report the breakaway level fs = fc + dfs
+                c[f"stribeck.fs_j{j + 1}"] = c[f"stribeck.fc_j{j + 1}"] + c[f"stribeck.dfs_j{j + 1}"]
+                u[f"stribeck.fs_j{j + 1}"] = float(np.hypot(u[f"stribeck.fc_j{j + 1}"], u[f"stribeck.dfs_j{j + 1}"]))
+            fits.append(Fit(shape, v, d, vs, sse, c, u, add_visc, dip))
         if not fits:
             continue
         best = min(fits, key=lambda x: x.sse)
@@ -151,14 +163,21 @@ def joint_shapes(prep: Prepared, terms: list[Any], residual: np.ndarray) -> dict
         rho = _lag1(e_best)
         inflate = (1.0 + rho) / max(1.0 - rho, 1e-3)
         limit = best.sse + DELTA_CHI2 * sigma2 * inflate
-        accepted = [x for x in fits if x.sse <= limit]
-        twin = [x for x in accepted if x.shape == "tanh" and x.v == V_SMOOTH and (vs0 is None or (
-            x.decay == 2.0 and x.vs == vs0))]
+        # A fit with a structure term the selection did not name counts only where that term is itself
+        # supported (it lowers the SSE by DELTA_CHI2 against the same shape without it): an extra column always
+        # lowers the SSE a little, and would otherwise widen every interval by collinearity alone.
+        plain = {(x.shape, x.v, x.decay, x.vs): x.sse for x in fits if not x.extra_viscous and x.dip is None}
+        var = sigma2 * inflate
+        accepted = [x for x in fits if x.sse <= limit and (
+            (not x.extra_viscous and x.dip is None)
+            or plain.get((x.shape, x.v, x.decay, x.vs), np.inf) - x.sse > DELTA_CHI2 * var)]
+        twin = [x for x in accepted if _is_twin(x, vs0)]
         scale = np.sqrt(sigma2 * inflate)
         params: dict[str, dict[str, float]] = {}
         for key in best.coef:
-            lo = min(x.coef[key] - Z95 * x.se[key] * scale for x in accepted)
-            hi = max(x.coef[key] + Z95 * x.se[key] * scale for x in accepted)
+            having = [x for x in accepted if key in x.coef]
+            lo = min(x.coef[key] - Z95 * x.se[key] * scale for x in having)
+            hi = max(x.coef[key] + Z95 * x.se[key] * scale for x in having)
             params[key] = {"lo": float(lo), "hi": float(hi), "best": float(best.coef[key])}
         widths = sorted({x.v for x in accepted})
         out[j] = {"joint": f"j{j + 1}", "best_shape": best.shape, "best_transition": best.v,
@@ -177,6 +196,9 @@ def _predict(fit: Fit, q: np.ndarray, s: np.ndarray, f: float) -> np.ndarray:
             out += v * s
         elif name == "viscous":
             out += v * q
+        elif name == "dip":
+            assert fit.dip is not None
+            out += v * s * np.exp(-((np.abs(q) / fit.dip[1]) ** fit.dip[0]))
         elif lab.startswith("fc_"):
             out += v * s
         elif lab.startswith("dfs_"):
@@ -184,9 +206,14 @@ def _predict(fit: Fit, q: np.ndarray, s: np.ndarray, f: float) -> np.ndarray:
     return out / f
 
 
+def _is_twin(x: Fit, vs0: float | None) -> bool:
+    """The twin's own shape: tanh(qd / V_SMOOTH), Gaussian decay at the fitted vs, the named laws only."""
+    return (x.shape == "tanh" and x.v == V_SMOOTH and not x.extra_viscous and x.dip is None
+            and (vs0 is None or (x.decay == 2.0 and x.vs == vs0)))
+
+
 def _twin_delta(fits: list[Fit], vs0: float | None, best: Fit, var: float) -> float:
-    own = [x for x in fits if x.shape == "tanh" and x.v == V_SMOOTH
-           and (vs0 is None or (x.decay == 2.0 and x.vs == vs0))]
+    own = [x for x in fits if _is_twin(x, vs0)]
     return float((own[0].sse - best.sse) / var) if own and var > 0 else float("nan")
 
 

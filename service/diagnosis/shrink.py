@@ -124,10 +124,23 @@ class WrenchCheck:
             tau_ext = (free_twin - prep.measured) * prep.factor / gain
             F, _ = pfem(self.J[h], tau_ext[h])
             after = F - self.truth[h]
-        b = np.sqrt(np.mean(before**2, axis=0)) if len(before) else np.zeros(6)
-        a = np.sqrt(np.mean(after**2, axis=0)) if len(after) else np.zeros(6)
+        if not len(before):
+            # No row to compare on: say so (a 0 -> 0 N would read as a perfect estimator).
+            return {"estimator": self.name, "rows": 0, "available": False,
+                    "excluded_near_singular": int((prep.holdout & ~self.ok).sum()),
+                    "reason": "every held-out row is at a near-singular pose of the flange Jacobian (smallest "
+                              f"singular value below {WEAK_DIRECTION_RATIO:g} of the largest), where a wrench "
+                              "estimate is not defined" if (prep.holdout & ~self.ok).any() else
+                              "the recording has no held-out rows",
+                    "truth": "the recording's ground-truth wrench" if prep.has_wrench else
+                             "no contact (the recording has no ground-truth wrench)",
+                    "axes": list(WRENCH_AXES), "before_rms": [float("nan")] * 6, "after_rms": [float("nan")] * 6,
+                    "force_before_rms": float("nan"), "force_after_rms": float("nan"),
+                    "moment_before_rms": float("nan"), "moment_after_rms": float("nan")}
+        b = np.sqrt(np.mean(before**2, axis=0))
+        a = np.sqrt(np.mean(after**2, axis=0))
         return {
-            "estimator": self.name, "rows": int(h.sum()),
+            "estimator": self.name, "rows": int(h.sum()), "available": True,
             "excluded_near_singular": int((prep.holdout & ~self.ok).sum()),
             "truth": "the recording's ground-truth wrench" if prep.has_wrench else
                      "no contact (the recording has no ground-truth wrench)",

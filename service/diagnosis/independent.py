@@ -54,6 +54,7 @@ class CaseScore:
     channel: str
     recipes: list[str]
     in_library: list[bool]
+    classes: list[str]  # the generator's class of each effect
     named: list[str]  # "name@jK" or "name"
     right: list[bool]  # per named unit
     true_units: list[tuple[str, bool, bool, str]]  # (unit, found, above the 'barely' band, recipe)
@@ -151,7 +152,7 @@ def score_case(case: Any, seed: int) -> CaseScore:
     robot = get_robot(case.robot)
     effects = list(case.effects)
     cs = CaseScore(case.case_id, case.robot, case.channel, [e["recipe"] for e in effects],
-                   [bool(e["in_library"]) for e in effects], [], [], [], None)
+                   [bool(e["in_library"]) for e in effects], [e["library_class"] for e in effects], [], [], [], None)
     t0 = time.perf_counter()
     try:
         report = diagnose(case.recording, robot, seed=seed)
@@ -205,14 +206,23 @@ def _rate(k: int, m: int) -> float:
     return k / m if m else float("nan")
 
 
-def summarise(scores: list[CaseScore]) -> dict[str, Any]:
-    lib = [c for c in scores if any(c.in_library)]
+def summarise(scores: list[CaseScore], vocabulary: bool = False) -> dict[str, Any]:
+    """The measures of a list of scored cases.
+
+    vocabulary=True counts as in-library only the classes the diagnosis has a name for (the generator counts gear
+    ripple in; the diagnosis has no ripple model).
+    """
+
+    def inlib(c: CaseScore) -> list[bool]:
+        return [i and (not vocabulary or k in CLASS_NAMES) for i, k in zip(c.in_library, c.classes, strict=True)]
+
+    lib = [c for c in scores if any(inlib(c))]
     top = [c.top_right for c in lib if c.top_right is not None]
     named = [r for c in lib for r in c.right]
-    units = [u for c in lib for u in c.true_units]
+    units = [u for c in lib for u in c.true_units if not vocabulary or u[0].split("@")[0] in CLASS_NAMES]
     above = [u for u in units if u[2]]
     params = [p for c in scores for p in c.params]
-    ool = [c for c in scores if c.out_of_library]
+    ool = [c for c in scores if c.in_library and not any(inlib(c))]
     by_recipe: dict[str, dict[str, int]] = {}
     for c in scores:
         for r, inl in zip(c.recipes, c.in_library, strict=True):
@@ -233,7 +243,8 @@ def summarise(scores: list[CaseScore]) -> dict[str, Any]:
         "out_of_library_cases": len(ool),
         "by_recipe": by_recipe,
         "mean_seconds": float(np.mean([c.seconds for c in scores])) if scores else 0.0,
-    }
+    } | ({} if vocabulary else {"by_vocabulary": {k: v for k, v in summarise(scores, True).items()
+                                                   if k not in ("by_recipe", "mean_seconds", "cases", "errors")}})
 
 
 def markdown(result: dict[str, Any], command: str) -> str:
@@ -259,6 +270,11 @@ def markdown(result: dict[str, Any], command: str) -> str:
     for name, v, target, extra in rows:
         met = "–" if target is None else ("yes" if np.isfinite(v) and v >= target else "no")
         out.append(f"| {name} | {pct(v)} ({extra}) | {'' if target is None else '>= ' + pct(target)} | {met} |")
+    v = s["by_vocabulary"]
+    out += ["", "Counting as in-library only the classes the diagnosis has a model for (gear ripple out): "
+            f"top {pct(v['top'])} ({v['top_cases']} cases), precision {pct(v['precision'])}, recall "
+            f"{pct(v['recall'])} ({v['true_units']} units), 'unexplained' {pct(v['unexplained'])} and no false name "
+            f"{pct(v['no_false_name'])} ({v['out_of_library_cases']} out-of-library cases)."]
     out += ["", "| recipe | in vocabulary | cases | units found |", "|---|---|---|---|"]
     for r, d in sorted(s["by_recipe"].items()):
         found = f"{d['found']}/{d['units']}" if d["in_library"] else "–"

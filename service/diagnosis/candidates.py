@@ -614,7 +614,9 @@ def _payload_error(ctx: Context, pool: Pool) -> Candidate:
     ids = [pool.add_cross(pm[:, None] * Tmc), pool.add_cross(Tmc)]
     ids += [pool.add_cross(pm[:, None] * Th[:, :, a]) for a in range(3)]
     ids += [pool.add_cross(Th[:, :, a]) for a in range(3)]
-    mp = robot.max_payload_kg
+    # A description without a rated payload (a URDF sidecar's default 0): a tenth of the arm's own mass, the usual
+    # payload-to-weight ratio of serial arms, so the prior stays finite.
+    mp = robot.max_payload_kg if robot.max_payload_kg > 0 else 0.1 * robot.total_mass_kg
     scales = np.array([0.02, 0.01 * mp, 0.005, 0.005, 0.005, 0.01 * mp * 0.05, 0.01 * mp * 0.05, 0.01 * mp * 0.05])
     m_bar = float(np.mean(ctx.prep.load_mass))
 

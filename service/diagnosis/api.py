@@ -23,6 +23,7 @@ from service.diagnosis.breakdown import Regions, breakdown, top_cells, velocity_
 from service.diagnosis.candidates import IDENTIFIABLE_FRACTION, Pool, build_candidates, build_context
 from service.diagnosis.data import DiagnosisError, Prepared, prepare
 from service.diagnosis.fit import Grams
+from service.diagnosis.plausible import offset_accuracy
 from service.diagnosis.selection import MIN_GAIN, MIN_T, Selection, Selector, Term, Twin
 from service.diagnosis.shape import joint_shapes, widen
 from service.diagnosis.shrink import WrenchCheck, residual_rms, sensing_gain
@@ -161,6 +162,7 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
     t0 = lap("held-out check", t0)
     progress("report: shrink, wrench check, intervals", 0.9)
     named_effects = [_describe(t, sel, prep) for t in sel.terms]
+    _flag_large_offsets(named_effects, prep)
     shapes = joint_shapes(prep, sel.terms, sel.residual)
     widen(named_effects, shapes)
     after = sel.residual
@@ -238,6 +240,20 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
     arrays = _plot_arrays(prep, after) | {"holdout": prep.holdout, "nominal": prep.nominal,
                                           "prediction": sel.prediction}
     return DiagnosisReport(data, arrays, list(sel.terms))
+
+
+def _flag_large_offsets(named: list[dict[str, Any]], prep: Prepared) -> None:
+    """A sensor offset above the datasheet accuracy is named, with a note saying so (check the sensor's zero)."""
+    acc = offset_accuracy(prep)
+    for e in named:
+        if e["name"] != "sensor_offset" or acc is None:
+            continue
+        big = [(p["key"], p["value"], acc[int(p["key"][1:]) - 1]) for p in e["params"]
+               if p["key"][1:].isdigit() and abs(p["value"]) > acc[int(p["key"][1:]) - 1]]
+        if big:
+            e["notes"].append("large offset: " + ", ".join(f"{k} = {v:.4g} beyond the sensor's stated accuracy "
+                                                           f"{a:.3g}" for k, v, a in big)
+                              + " (relative error x range); check the sensor's zero and calibration")
 
 
 def predict_other(report: DiagnosisReport, rec: Recording, robot: Robot) -> dict[str, Any]:

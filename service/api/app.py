@@ -38,7 +38,12 @@ Sensorless contact-wrench estimation for robot controllers.
 * `WS /v1/robots/{robot}/stream`: a hello (`version`, `rate_hz`, `channels`, `payload`, `framing` json|msgpack),
   then samples `{seq, t, q, tau}`; one answer per sample with `wrench`, `sigma`, `flags`, `version`, `tared`,
   `drift_tracking`, `dropped`, `latency_us`. Controls: `payload`, `tare`, `drift`, `reset`. A bad sample gets an
-  error frame and the session stays open; a slow reader loses the oldest queued answers (counted in `dropped`).
+  error frame and the session stays open. With a `rate_hz` every sample has a deadline (two periods, or the
+  hello's `deadline_s`): a session that falls behind answers its newest sample (`skipped` counts the others,
+  `age_us` is the answer's age; a late newest sample gets a `skipped` frame). Without one (`deadline_s: 0`, or no
+  rate) every sample is answered in order and a slow reader loses the oldest queued answers (`dropped`).
+  Admission: `max_sessions` counts connections from their accept, a hello must come within `hello_timeout_s`,
+  `max_sessions_per_client` per address; refusals close with 4503 / 4408 / 4429 and the reason.
 * gRPC: `service/api/proto/wrench.proto` (`Estimate`, `Stream`) on the gRPC port.
 * Joints outside their limits are flagged (`joint_limit`) or refused (422) by `WRENCH_JOINT_LIMIT_POLICY`.
 * Registry writes need `Authorization: Bearer <WRENCH_TOKEN>`.

@@ -20,6 +20,12 @@ Protocol (one JSON or MessagePack object per frame):
   low-pass with that time constant; switching it off keeps the reference where it is), `{"type": "reset"}`
   (estimator state, tare and drift reference forgotten). Each is acknowledged with `{"type": "ack", ...}`.
 - A malformed message gets `{"type": "error", "seq", "error", "detail"}` and the session stays open.
+- Deadline (`service.api.realtime`): a hello with `rate_hz` gives every sample a deadline of two periods (or the
+  hello's `deadline_s`; 0: none). A session that falls behind answers its newest sample; the answer's `skipped`
+  counts the samples skipped since the previous answer (`state_gap`: those a stateful model never stepped
+  through), `age_us` is the answer's age and `wait_us` how long its sample waited for the estimate to start; a
+  newest sample already past its deadline gets `{"type": "skipped", "seq", "count", "age_us"}`. Without a
+  deadline every sample is answered in order (the lossless protocol of the bounded OutQueue).
 Tare and drift act on the wrench (the estimator's output), so they work the same for every estimator kind.
 """
 

@@ -325,3 +325,28 @@ def test_grpc_overload_skips_to_the_newest(live_grpc):
     assert sum(1 + a.skipped for a in answers) + sum(s.count for s in skipped) == n
     assert all(a.age_us >= delay_s * 1e6 for a in answers)
     assert len(slow.calls) == len(answers) < n  # skipped samples were never estimated
+
+
+# --- cross-session batching window --------------------------------------------------------------------------------
+
+@pytest.mark.parametrize(("window_s", "batches"), [(0.0, 0), (1.0, 1)])
+def test_batch_window_collects_samples_of_later_loop_turns(registry, window_s, batches):
+    """With a window, a sample submitted a few loop turns after another joins its batch; without, it does not."""
+    from service.api.batcher import Batcher
+    from service.estimators.base import JointInputs
+
+    bundle = registry.get("iiwa7")
+    one = JointInputs.build(bundle.robot, [Q], tau=[TAU])
+
+    async def run():
+        b = Batcher(bundle, window_s)
+        first = b.submit(one)
+        for _ in range(3):  # later event-loop turns, well inside the window
+            await asyncio.sleep(0)
+        second = b.submit(one)
+        (est1, row1), (est2, row2) = await asyncio.gather(first, second)
+        return b, est1 is est2, (row1, row2)
+
+    b, shared, rows = asyncio.run(run())
+    assert b.batches == batches and shared == bool(batches)
+    assert rows == ((0, 1) if batches else (0, 0))

@@ -72,7 +72,7 @@ def loadtest(
     from rich.table import Table
 
     from clients.errors import ClientError
-    from clients.loadtest import TABLE_COLUMNS, load_test, parse_sessions, table_rows
+    from clients.loadtest import CONSOLE_COLUMNS, console_rows, load_test, parse_sessions
 
     console = Console()
     transport = "http" if http else "ws"
@@ -101,13 +101,17 @@ def loadtest(
         console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(code=2) from None
     meta = out["meta"]
-    table = Table(title=f"loadtest {robot} at {meta['rate_hz']:g} Hz per session, {transport} ({framing}), "
-                        f"{duration:g} s runs; model {meta['version']} ({meta['kind']})")
-    for col in TABLE_COLUMNS:
-        table.add_column(col, justify="right")
-    for row in table_rows(out["results"]):
-        table.add_row(*[c.replace("**", "") for c in row])
+    console.print(f"loadtest {robot} at {meta['rate_hz']:g} Hz per session, {transport} ({framing}), "
+                  f"{duration:g} s runs; model {meta['version']} ({meta['kind']})", highlight=False)
+    table = Table(box=None, pad_edge=False, header_style="bold")  # fits 100 columns even for 7-digit values
+    for col in CONSOLE_COLUMNS:
+        table.add_column(col, justify="right", no_wrap=True)
+    rows, notes = console_rows(out["results"])
+    for row in rows:
+        table.add_row(*row)
     console.print(table)
+    for note in notes:
+        console.print(f"  {note}", highlight=False)
     if meta["verdict"]:
         console.print(f"[bold]{meta['verdict']}[/bold]")
     console.print(f"wrote {json_path} and {png_path}")

@@ -469,6 +469,30 @@ def table_rows(results: Sequence[RunResult]) -> list[list[str]]:
     return rows
 
 
+#: The console table: what fits 100 columns (the JSON and the markdown table keep every column).
+CONSOLE_COLUMNS = ("sessions", "p50 µs", "p99 µs", "max µs", "answered", "misses", "drops", "CPU µs/sample",
+                   "p99<T")
+
+
+def console_rows(results: Sequence[RunResult]) -> tuple[list[list[str]], list[str]]:
+    """Rows of CONSOLE_COLUMNS, and one note per run for what the table leaves out when it is not zero."""
+    rows, notes = [], []
+    for r in sorted(results, key=lambda r: r.sessions):
+        share = "n/a" if not r.expected else f"{100 * r.answered / r.expected:.1f} %"
+        rows.append([str(r.sessions), fmt_us(r.median_us), fmt_us(r.p99_us), fmt_us(r.max_us),
+                     share, f"{r.deadline_misses:,}", f"{r.drops:,}", fmt_us(r.server_cpu_us_per_sample),
+                     "yes" if r.p99_under_period else "no"])
+        extra = [f"p99.9 {fmt_us(r.p999_us)} µs", f"{r.answered:,} / {r.expected:,} answered"]
+        if r.reconnects:
+            extra.append(f"{r.reconnects} reconnects")
+        if r.late_sends:
+            extra.append(f"{r.late_sends:,} late sends")
+        if r.server_cpu_pct is not None:
+            extra.append(f"server CPU {r.server_cpu_pct:.0f} %")
+        notes.append(f"{r.sessions} session{'s' if r.sessions != 1 else ''}: " + ", ".join(extra))
+    return rows, notes
+
+
 def markdown_table(results: Sequence[RunResult]) -> str:
     head = "| " + " | ".join(TABLE_COLUMNS) + " |\n|" + "---|" * len(TABLE_COLUMNS) + "\n"
     return head + "".join("| " + " | ".join(r) + " |\n" for r in table_rows(results))

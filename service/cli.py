@@ -23,6 +23,28 @@ def _fail(exc: WrenchError) -> None:
     raise typer.Exit(code=2)
 
 
+def _usage(message: str) -> None:
+    """A bad argument: one line naming the fix, exit code 2 (before any work)."""
+    console.print(f"[red]error:[/red] {message}", soft_wrap=True)
+    raise typer.Exit(code=2)
+
+
+def check_output_path(out: Path, option: str = "--out", suffixes: tuple[str, ...] = (".parquet", ".pq", ".csv"),
+                      ) -> None:
+    """Refuse an output file that cannot be written, before any work: its type by suffix, then its folder."""
+    if out.suffix.lower() not in suffixes:
+        _usage(f"{option} {out}: use a {' or '.join(dict.fromkeys(s for s in suffixes if s != '.pq'))} file name")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        _usage(f"{option} {out}: the folder {parent} does not exist; create it first (mkdir -p {parent})")
+    if out.is_dir():
+        _usage(f"{option} {out} is a folder; name a file inside it")
+    import os
+
+    if not os.access(parent, os.W_OK):
+        _usage(f"{option} {out}: the folder {parent} is not writable; choose another folder")
+
+
 @app.command()
 def robots(as_json: Annotated[bool, typer.Option("--json", help="machine-readable output")] = False) -> None:
     """List the shipped robots with DoF, joint types and sensing mode."""
@@ -139,6 +161,9 @@ def sim(
         console.print("[red]error:[/red] --out FILE is required (.parquet or .csv)")
         raise typer.Exit(code=2)
     sc = scenarios[scenario_name]
+    if n is not None and n < 1:
+        _usage(f"--n {n}: use a positive number ({sc.name}: --n is {sc.n_means}, default {sc.default_n})")
+    check_output_path(out)
     try:
         robot = get_robot(robot_id or sc.default_robot) if sc.default_robot != "continuum" or robot_id else None
         effect_list = parse_effects(effects, robot) if robot is not None else effects

@@ -108,9 +108,11 @@ def _print_summary(d: dict) -> None:
     console.print(s)
     w = d["wrench"]
     if w.get("available", True):
-        console.print(f"wrench error ({w['estimator']}): force {w['force_before_rms']:.4g} -> "
-                      f"{w['force_after_rms']:.4g} N, moment {w['moment_before_rms']:.4g} -> "
-                      f"{w['moment_after_rms']:.4g} N·m")
+        from service.numbers import number, quantity
+
+        console.print(f"wrench error ({w['estimator']}): force {number(w['force_before_rms'])} -> "
+                      f"{quantity(w['force_after_rms'], 'N')}, moment {number(w['moment_before_rms'])} -> "
+                      f"{quantity(w['moment_after_rms'], 'N·m')}")
     else:
         console.print(f"wrench error ({w['estimator']}): not available: {w['reason']}")
     nf = d["noise_floor"]

@@ -115,6 +115,8 @@ def create_app(settings: Settings | None = None, registry: Any = None) -> FastAP
         return _error(500, "internal", "internal error; it is logged on the server")
 
     app.include_router(build_router(state))
+    from service.api.console import build_console_router  # the /ui commissioning console (docs/console.md)
+    app.include_router(build_console_router(state))
     app.router.routes.append(WebSocketRoute("/v1/robots/{robot}/stream", StreamEndpoint(state)))
     if settings.naive_stream:
         app.router.routes.append(WebSocketRoute("/v1/robots/{robot}/stream-naive", naive_endpoint(state)))

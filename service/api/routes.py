@@ -6,6 +6,7 @@ import asyncio
 import dataclasses
 import datetime as dt
 import hmac
+import tempfile
 import time
 from collections.abc import AsyncIterator
 from typing import Any
@@ -100,6 +101,24 @@ async def read_body(request: Request, limit: int) -> bytes:
     body = b"".join(chunks)
     request._body = body  # later request.form() reads the cached body
     return body
+
+
+async def spool_body(request: Request, limit: int, out: Any) -> int:
+    """Write the request body to the file `out` as it arrives, refused with 413 beyond `limit` bytes; its size."""
+    declared = request.headers.get("content-length")
+    if declared is not None:
+        try:
+            if int(declared) > limit:
+                raise BodyTooLarge(limit)
+        except ValueError:
+            raise InvalidField("content-length", "not an integer") from None
+    total = 0
+    async for chunk in request.stream():
+        total += len(chunk)
+        if total > limit:
+            raise BodyTooLarge(limit)
+        out.write(chunk)  # page cache: microseconds per chunk
+    return total
 
 
 async def estimate_batch(bundle: Any, inputs: JointInputs, chunk: int) -> WrenchEstimate:
@@ -343,19 +362,27 @@ def build_router(state: Any) -> APIRouter:
                      credentials: HTTPAuthorizationCredentials | None = Depends(bearer)) -> Response:
         """Upload a bundle version: a tar of its directory (raw body or multipart `bundle`), or multipart `files`."""
         token = check_token(credentials)
-        body = await read_body(request, settings.max_upload_bytes)
-        data: bytes | dict[str, bytes] = body
-        if request.headers.get("content-type", "").startswith("multipart/form-data"):
-            form = await request.form(max_files=512, max_part_size=settings.max_upload_bytes)
-            part = form.get("bundle")
-            if part is not None and not isinstance(part, str):
-                data = await part.read()
-            else:
-                files = [f for f in form.getlist("files") if not isinstance(f, str)]
-                if not files:
-                    raise InvalidField("bundle", "a multipart upload needs a file field 'bundle' (a tar) or "
-                                                 "'files' fields named by their path in the bundle")
-                data = {str(f.filename): await f.read() for f in files}
+        if not request.headers.get("content-type", "").startswith("multipart/form-data"):
+            # A raw tar goes to a temporary file as it arrives: concurrent uploads wait for the one registry
+            # write on disk, not in memory; the registry unpacks from the file in the write's worker thread.
+            with tempfile.TemporaryFile() as spool:
+                if not await spool_body(request, settings.max_upload_bytes, spool):
+                    raise InvalidField("body", "empty upload: send the bundle as a tar")
+                spool.seek(0)
+                await write(state.registry.upload, robot, version, spool, token)
+            return json_response({"robot": robot, "version": version, "active": state.active_version(robot)}, 201)
+        await read_body(request, settings.max_upload_bytes)  # size-checked (413) before the parts are parsed
+        data: bytes | dict[str, bytes]
+        form = await request.form(max_files=512, max_part_size=settings.max_upload_bytes)
+        part = form.get("bundle")
+        if part is not None and not isinstance(part, str):
+            data = await part.read()
+        else:
+            files = [f for f in form.getlist("files") if not isinstance(f, str)]
+            if not files:
+                raise InvalidField("bundle", "a multipart upload needs a file field 'bundle' (a tar) or "
+                                             "'files' fields named by their path in the bundle")
+            data = {str(f.filename): await f.read() for f in files}
         if not data:
             raise InvalidField("body", "empty upload: send the bundle as a tar")
         await write(state.registry.upload, robot, version, data, token)

@@ -279,8 +279,8 @@ def test_concurrent_sessions_answer_like_single_ones(client, registry, iiwa_samp
     b = registry.get("iiwa7")
     est = b.estimator.estimate(JointInputs.build(b.robot, q, tau=tau))
     with client.websocket_connect(STREAM) as w1, client.websocket_connect(STREAM) as w2:
-        hello(w1)
-        hello(w2)
+        hello(w1, deadline_s=0)  # lossless: with a deadline, which pipelined samples are answered is the machine's
+        hello(w2, deadline_s=0)  # speed (tests/api/test_api_realtime.py)
         for i in range(10):
             for ws in (w1, w2):
                 ws.send_text(json.dumps({"seq": i, "q": q[i].tolist(), "tau": tau[i].tolist()}))

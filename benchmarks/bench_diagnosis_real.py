@@ -129,7 +129,7 @@ def hopper(out_dir: Path | None) -> dict:
 
 
 def markdown(results: dict[str, dict]) -> str:
-    lines = ["Command: `python benchmarks/bench_diagnosis_real.py`", ""]
+    lines = ["Command: `.venv/bin/python benchmarks/bench_diagnosis_real.py`", ""]
     for name, r in results.items():
         lines += [f"**{name}** ({r['recording']['samples']:,} samples fitted, {r['recording']['rate_hz']:.0f} Hz, "
                   f"qdd {r['recording']['qdd']}; {r['seconds']:.0f} s): fitted on {', '.join(r['fitted_on'])}; "

@@ -32,4 +32,13 @@ def write_section(key: str, title: str, command: str, body: str) -> None:
 
 
 def command_line() -> str:
-    return "python " + " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]])
+    """The command as it runs from the repository root: the venv's interpreter (bare `python` lacks `service`)."""
+    root = Path(__file__).resolve().parent.parent
+    exe = Path(sys.executable)
+    try:
+        python = exe.relative_to(root).as_posix() if exe.is_relative_to(root) else ".venv/bin/python"
+    except ValueError:
+        python = ".venv/bin/python"
+    script = Path(sys.argv[0]).resolve()
+    script_text = script.relative_to(root).as_posix() if script.is_relative_to(root) else Path(sys.argv[0]).as_posix()
+    return " ".join([python, script_text, *sys.argv[1:]])

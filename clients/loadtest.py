@@ -405,13 +405,26 @@ class LoadTester:
                         self.framing, self.max_in_flight, self.seed)
         if self.engine == "c":
             res = run_c(spec, self.prepared.samples[0], self.server_pid)
-            res.version = str(getattr(self.plan, "version", "") or "")
-            res.kind = str(getattr(self.plan, "kind", "") or "")
+            res.version, res.kind = self._model()
         else:
             res = self._run(run_async(spec, self.prepared, self.plan, self.server_pid))
         self.log(f"  {sessions:>3} sessions x {self.rate_hz:g} Hz, {duration_s:g} s: median {res.median_us:,.0f} us, "
                  f"p99 {res.p99_us:,.0f} us ({'under' if res.p99_under_period else 'over'} the period)")
         return res
+
+    def _model(self) -> tuple[str, str]:
+        """(version, kind) the compiled generator's sessions get: the plan's pin, else the robot's active one."""
+        import httpx
+
+        pinned = getattr(self.plan, "version", None)
+        try:
+            robots = httpx.get(f"{self.url}/v1/robots", timeout=10).json()["robots"]
+            entry = next(r for r in robots if r["id"] == self.robot)
+        except (httpx.HTTPError, KeyError, StopIteration, ValueError):
+            return str(pinned or ""), ""
+        if pinned and pinned != entry.get("version"):
+            return str(pinned), ""
+        return str(entry.get("version", "")), str(entry.get("kind", ""))
 
     def find_max_sessions(self, limit: int = 64, probe_s: float = 2.0,
                           max_probes: int = 12) -> tuple[int, list[RunResult]]:

@@ -15,6 +15,7 @@ from types import SimpleNamespace
 
 import grpc
 import httpx
+import numpy as np
 import pytest
 import uvicorn
 from starlette.websockets import WebSocketDisconnect
@@ -350,3 +351,60 @@ def test_batch_window_collects_samples_of_later_loop_turns(registry, window_s, b
     b, shared, rows = asyncio.run(run())
     assert b.batches == batches and shared == bool(batches)
     assert rows == ((0, 1) if batches else (0, 0))
+
+
+# --- a stateful model steps through the samples it skipped ---------------------------------------------------------
+
+def test_stateful_model_folds_skipped_samples_into_its_state(tmp_path):
+    """The newest answer after skipping equals the lossless session's answer to the same sample (its state saw
+    every sample); beyond fold_max the skipped samples are a gap, counted in state_gap."""
+    from pathlib import Path
+
+    from service.api.realtime import SAMPLE, Realtime
+    from service.api.session import StreamSession
+    from service.api.settings import Settings
+    from service.api.state import ServiceState
+    from service.bundles.registry import Registry
+
+    models = Path(__file__).resolve().parents[2] / "models"
+    state = ServiceState(Settings(preload=False), Registry(models, None))
+    version = "static-dnn-2"
+    if not state.bundle("iiwa7", version).estimator.stateful:
+        pytest.skip("the shipped static-dnn-2 bundle is not stateful any more")
+    rng = np.random.default_rng(5)
+    samples = [{"seq": i, "t": i * 1e-3, "q": (np.array(Q) + 0.01 * rng.standard_normal(7)).tolist(),
+                "qd": (0.2 * np.sin(0.3 * i + np.arange(7))).tolist(),
+                "tau": (np.array(TAU) + 0.5 * rng.standard_normal(7)).tolist()} for i in range(12)]
+    # qd: the inertia-compensated model's state is its filtered acceleration from successive velocities
+    hello = {"type": "hello", "version": version, "rate_hz": 1000, "deadline_s": 1.0,
+             "channels": ["q", "qd", "tau"]}
+    lossless = StreamSession(state, "iiwa7", {**hello, "deadline_s": 0}, "websocket")
+    reference = [lossless.sample(s, time.perf_counter()) for s in samples]
+
+    def skipping(fold_max: int) -> list[dict]:
+        session = StreamSession(state, "iiwa7", hello, "websocket")
+        frames: list[dict] = []
+
+        async def send(frame):
+            frames.append(frame)
+
+        async def run():
+            rt = Realtime(session, 256, fold_max, send)
+            rt.cycle = 10.0  # every estimate takes longer than the deadline: all but the newest are skipped
+            now = time.perf_counter()
+            for s in samples[1:]:
+                rt.push(SAMPLE, s, now)
+            rt.close()
+            await rt.run()
+
+        session.sample(samples[0], time.perf_counter())  # sample 0 answered normally
+        asyncio.run(run())
+        return frames
+
+    (folded,) = skipping(fold_max=16)
+    assert folded["seq"] == 11 and folded["skipped"] == 10 and folded["state_gap"] == 0
+    assert folded["wrench"] == reference[11]["wrench"]  # bit for bit: the same sequence of steps
+    (unfolded,) = skipping(fold_max=0)
+    assert unfolded["wrench"] != reference[11]["wrench"]  # the state matters: without the fold it differs
+    (gapped,) = skipping(fold_max=4)
+    assert gapped["seq"] == 11 and gapped["skipped"] == 10 and gapped["state_gap"] == 6

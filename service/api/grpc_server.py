@@ -38,6 +38,7 @@ from service.api.proto import wrench_pb2_grpc as pb_grpc
 from service.api.realtime import CONTROL, ERROR, SAMPLE, Realtime, error_frame
 from service.api.routes import contact_batch, estimate_batch
 from service.api.session import StreamSession
+from service.api.state import estimate_locked
 from service.api.validate import check_estimate
 from service.errors import JointCountMismatch, ShapeError, WrenchError
 
@@ -137,10 +138,14 @@ class WrenchServicer(pb_grpc.WrenchServicer):
             parsed = parse_request(body, state.limits(bundle.robot), state.settings.joint_limit_policy,
                                    state.settings.max_batch, channel_spec(bundle))
             spec = request_contact(bundle, _contact(request.contact) if request.HasField("contact") else None)
-            est = await estimate_batch(bundle, parsed.inputs, state.settings.batch_chunk)
-            contact = None
-            if spec is not None:
-                contact = await contact_batch(bundle, est, parsed.inputs.q, spec, state.settings.batch_chunk)
+            if parsed.inputs.n_samples > state.settings.large_batch_samples:
+                # off the loop, on the bundle's private batch copy (estimators are not thread-safe)
+                est, contact = await asyncio.to_thread(_estimate_on_copy, state, bundle, parsed.inputs, spec)
+            else:
+                est = await estimate_batch(bundle, parsed.inputs, state.settings.batch_chunk)
+                contact = None
+                if spec is not None:
+                    contact = await contact_batch(bundle, est, parsed.inputs.q, spec, state.settings.batch_chunk)
             check_estimate(est, contact, parsed.single)
         except WrenchError as exc:
             state.metrics.errors.labels(reason(exc)).inc()
@@ -362,6 +367,13 @@ class WrenchServicer(pb_grpc.WrenchServicer):
             err = pb.Error(seq=seq or 0, has_seq=seq is not None, error="internal",
                            detail="internal error; the sample was not estimated and the stream stays open")
             return pb.StreamResponse(error=err), False
+
+
+def _estimate_on_copy(state: Any, bundle: Any, inputs: Any, spec: Any) -> tuple[Any, Any]:
+    """A large unary request's estimate and contact answer, in a worker thread, on the bundle's batch copy."""
+    copy = state.batch_copy(bundle)
+    est = estimate_locked(copy, inputs)
+    return est, None if spec is None else copy.contact.answer(est, inputs.q, spec)
 
 
 def _peer_host(peer: str) -> str:

@@ -39,3 +39,22 @@ def test_a_large_request_answers_what_the_loop_answers(settings, registry, batch
         assert missing.status_code == 404 and missing.json()["error"] == "bundle_not_found"
         unknown = b.post("/v1/robots/nope/wrench", json=batch)
         assert unknown.status_code == 404
+
+
+def test_a_large_grpc_request_answers_what_a_small_one_answers(settings, registry, batch):
+    """gRPC Estimate above large_batch_samples runs in a worker thread on the batch copy: the same numbers."""
+    import asyncio
+
+    from service.api.grpc_server import WrenchServicer
+    from service.api.proto import wrench_pb2 as pb
+
+    q, tau = np.array(batch["q"]), np.array(batch["tau"])
+    request = pb.EstimateRequest(robot="iiwa7", n_samples=len(q), q=q.ravel().tolist(), tau=tau.ravel().tolist())
+
+    def answer(large_batch_samples: int):
+        app = create_app(settings.model_copy(update={"large_batch_samples": large_batch_samples}), registry)
+        return asyncio.run(WrenchServicer(app.state.wrench).Estimate(request, None))
+
+    small, large = answer(100_000), answer(50)
+    assert list(large.wrench) == list(small.wrench) and list(large.flags) == list(small.flags)
+    assert large.version == small.version == "pfem-1" and len(large.contact_values) == len(q)

@@ -360,8 +360,8 @@ def run_c(spec: LoadSpec, sample: dict[str, Any], server_pid: int | None) -> Run
         server_cpu_pct=None if cpu_s is None else 100.0 * cpu_s / spec.duration_s,
         server_cpu_us_per_sample=None if cpu_s is None or not answered else cpu_s / answered * 1e6,
         period_us=period * 1e6, p99_under_period=bool(p99 < period * 1e6),
-        notes=[f"compiled generator: own tick lateness p99 {r['own_late_p99_us']:.0f} us, "
-               f"{r['own_missed_ticks']} missed ticks, {r['own_cpu_us_per_sample']:.1f} us CPU per sample; "
+        notes=[f"compiled generator: own tick lateness p99 {r['own_late_p99_us']:.0f} µs, "
+               f"{r['own_missed_ticks']} missed ticks, {r['own_cpu_us_per_sample']:.1f} µs CPU per sample; "
                f"service skipped {r['skipped']} samples ({r['skipped_frames']} late)"])
 
 
@@ -408,8 +408,8 @@ class LoadTester:
             res.version, res.kind = self._model()
         else:
             res = self._run(run_async(spec, self.prepared, self.plan, self.server_pid))
-        self.log(f"  {sessions:>3} sessions x {self.rate_hz:g} Hz, {duration_s:g} s: median {res.median_us:,.0f} us, "
-                 f"p99 {res.p99_us:,.0f} us ({'under' if res.p99_under_period else 'over'} the period)")
+        self.log(f"  {sessions:>3} sessions x {self.rate_hz:g} Hz, {duration_s:g} s: median {res.median_us:,.0f} µs, "
+                 f"p99 {res.p99_us:,.0f} µs ({'under' if res.p99_under_period else 'over'} the period)")
         return res
 
     def _model(self) -> tuple[str, str]:
@@ -607,7 +607,7 @@ def load_test(url: str | None, robot: str, sessions: Sequence[int | str], rate_h
         bracket: tuple[int, int] | None = None
         for entry in sessions:
             if entry == "max":
-                log(f"searching the largest N <= {limit} with p99 < {1e6 / tester.rate_hz:,.0f} us ({probe_s:g} s "
+                log(f"searching the largest N <= {limit} with p99 < {1e6 / tester.rate_hz:,.0f} µs ({probe_s:g} s "
                     "probes)")
                 found, probes = tester.find_max_sessions(limit, probe_s)
                 # Confirm with full-length runs; if the probes' N does not hold, bisect (bounded) between the

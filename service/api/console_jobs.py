@@ -108,11 +108,14 @@ def twin_worker(robot: str, url: str, duration_s: float, plot_hz: float, reports
             if k % every:
                 return
             wrench = _six(out.wrench)
+            # from the service's last answer, not the controller's verdict: an answer judged too old still says
+            # which components the joints observe (null there); None before the first answer
+            observable = None if est is None else [math.isfinite(v) for v in est.wrench.as_tuple()]
             truth = [_finite(float(v)) for v in ctl.truth[row]]
             server_age = getattr(est, "age_s", None) if est is not None else None
             reports.put({"type": "sample", "t": k / adapter.rate, "wrench": wrench, "truth": truth,
                          "sigma": _six(out.sigma), "flags": sorted(out.flags), "status": out.status,
-                         "contact": out.contact, "observable": [v is not None for v in wrench],
+                         "contact": out.contact, "observable": observable,
                          "latency_us": _finite(out.latency_s * 1e6), "age_us": _finite(out.age_s * 1e6),
                          "server_age_us": None if server_age is None else _finite(server_age * 1e6),
                          "frame": out.frame, "version": out.version, "counts": dict(counts),

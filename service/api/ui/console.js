@@ -42,6 +42,10 @@ async function api(path, opts) {
 }
 
 const fmt = (v, digits) => (v === null || v === undefined || !isFinite(v)) ? "—" : (+v).toFixed(digits ?? 2);
+// a table figure: integers as they are, others to 3 significant digits
+const fig = (v) => (v === null || v === undefined || !isFinite(v)) ? "—"
+  : Number.isInteger(v) ? String(v) : Math.abs(v) >= 1e5 || (v !== 0 && Math.abs(v) < 1e-3) ? v.toExponential(2)
+  : String(+v.toPrecision(3));
 
 // --- tabs (WAI-ARIA tabs: arrow keys, Home, End move between them) -----------------------------------------------
 function setupTabs() {
@@ -93,19 +97,29 @@ async function loadRobots() {
 }
 
 async function loadModels() {
+  // every valid version of every robot: the active one first (ROBOT), then the others (ROBOT/VERSION)
   const sel = $("eval-model");
   const keep = sel.value;
-  const opts = [];
+  const groups = [];
   for (const r of robots) {
-    if (r.version) opts.push(el("option", {value: r.id}, `${r.id}: active (${r.version})`));
+    if (!r.version) continue;
+    const d = await api(`/ui/api/registry/${encodeURIComponent(r.id)}`);
+    const others = d.versions.filter((v) => v.valid && !v.active).map((v) =>
+      el("option", {value: `${r.id}/${v.version}`}, `${r.id}/${v.version} (${v.kind})`));
+    groups.push(el("optgroup", {label: r.id}, el("option", {value: r.id}, `${r.id}: active (${r.version})`), ...others));
   }
-  sel.replaceChildren(...opts);
+  sel.replaceChildren(...groups);
   if (keep) sel.value = keep;
 }
 
 function benchText(b) {
   if (!b.length) return "—";
-  return b.map((x) => `${x.name}: ${fmt(x.rmse, 3)}` + (x.n ? ` (n ${x.n})` : "")).join("\n");
+  return b.map((x) => `${x.name}: ${fig(x.rmse)}` + (x.n ? ` (n ${x.n})` : "")).join("\n");
+}
+
+function benchAxes(b) {
+  return b.map((x) => `${x.name}: ` + AXES.filter((a) => a in x.rmse_axes).map((a) =>
+    `${a} ${fig(x.rmse_axes[a])} ${UNITS[AXES.indexOf(a)]}`).join(", ")).join("\n");
 }
 
 async function showRobot(robot) {
@@ -125,7 +139,7 @@ async function showRobot(robot) {
       prov.notes && `notes: ${prov.notes}`].filter(Boolean).join("\n");
     return el("tr", {"data-version": v.version},
       el("th", {scope: "row"}, v.version), el("td", {}, v.kind || ""), el("td", {}, v.created || ""), el("td", {}, state),
-      el("td", {}, el("pre", {class: "bench"}, benchText(v.benchmarks))),
+      el("td", {title: benchAxes(v.benchmarks)}, el("pre", {class: "bench"}, benchText(v.benchmarks))),
       el("td", {}, provText ? el("details", {}, el("summary", {}, "provenance"), el("pre", {}, provText)) : "—"),
       el("td", {}, el("button", {type: "button", disabled: v.active || !v.valid || !d.writable,
         "aria-label": `activate ${robot} ${v.version}`, onclick: () => activate(robot, v.version)}, "Activate")));
@@ -152,6 +166,7 @@ let watched = null;      // job id
 let since = -1;
 let samples = [];
 let pollTimer = null;
+let lastState = null;
 
 function buildCharts(frame, info) {
   const where = frame ? `${frame} frame` : "frame of the session";
@@ -162,7 +177,7 @@ function buildCharts(frame, info) {
     $("charts").append(c);
     return new WrenchPlot.StripChart(c, {title: `${a}, ${where} (${model})`, yLabel: `${a} (${UNITS[i]})`,
       windowS: WINDOW_S, minSpan: i < 3 ? 2 : 0.2,
-      series: [{name: "estimate", color: "--est"}, {name: "twin truth", color: "--truth", dash: [5, 3]}]});
+      series: [{name: "estimate, band ±2σ", color: "--est"}, {name: "twin truth", color: "--truth", dash: [5, 3]}]});
   });
   const lat = el("canvas", {class: "wide", "data-axis": "latency"});
   $("charts").append(lat);
@@ -205,7 +220,7 @@ function renderLive(job) {
   }
   $("live-counts").replaceChildren(...rows.map(([k, v]) => el("div", {}, el("dt", {}, k), el("dd", {"data-count": k}, v ?? "—"))));
   $("observability").replaceChildren(el("span", {}, "observable: "), ...AXES.map((a, i) => {
-    const ok = last ? last.observable[i] : null;
+    const ok = last && last.observable ? last.observable[i] : null;
     return el("span", {class: "badge " + (ok === null ? "" : ok ? "ok" : "bad"), "data-axis": a},
       `${a} ${ok === null ? "?" : ok ? "yes" : "no"}`);
   }));
@@ -230,6 +245,7 @@ async function refreshJobs() {
 function watch(jobId) {
   watched = jobId || null;
   since = -1;
+  lastState = null;
   samples = [];
   charts = [];
   $("charts").replaceChildren();
@@ -247,6 +263,7 @@ async function poll() {
     const tEnd = samples.length ? samples[samples.length - 1].t : 0;
     while (samples.length && samples[0].t < tEnd - WINDOW_S - 1) samples.shift();
     renderLive(job);
+    if (job.state !== lastState) { lastState = job.state; refreshJobs(); }
     if (!$("view-live").hidden) redrawCharts();
     if (job.state === "running" || job.state === "starting") pollTimer = setTimeout(poll, POLL_MS);
     else refreshJobs();
@@ -322,7 +339,7 @@ async function startEval(ev) {
       t.querySelector("caption").textContent = `${r.model}, ${r.frame} frame: scores per component`;
       t.querySelector("thead").replaceChildren(el("tr", {}, ...cols.map((c) => el("th", {scope: "col"}, c))));
       t.querySelector("tbody").replaceChildren(...r.scores.map((s) => el("tr", {}, ...cols.map((c) =>
-        el("td", {class: typeof s[c] === "number" ? "num" : ""}, typeof s[c] === "number" ? fmt(s[c], 3) : String(s[c]))))));
+        el("td", {class: typeof s[c] === "number" ? "num" : ""}, typeof s[c] === "number" ? fig(s[c]) : String(s[c]))))));
       t.hidden = false;
       const img = $("eval-plot");
       img.src = `/ui/jobs/${j.id}/eval.png`;

@@ -66,7 +66,7 @@
       const fg = css("--fg", "#222"), muted = css("--muted", "#777"), grid = css("--grid", "#ddd");
       g.clearRect(0, 0, w, h);
       g.font = "12px system-ui, sans-serif";
-      const L = 58, R = 10, T = 22, B = 34;
+      const L = 58, R = 10, T = 36, B = 34;
       const pw = w - L - R, ph = h - T - B;
       const tEnd = this.t.length ? this.t[this.t.length - 1] : o.windowS;
       const t0 = Math.max(0, tEnd - o.windowS), t1 = Math.max(tEnd, o.windowS);
@@ -142,10 +142,10 @@
       g.textAlign = "right"; g.textBaseline = "alphabetic";
       for (let s = o.series.length - 1; s >= 0; s--) {
         const sp = o.series[s];
-        g.fillStyle = fg; g.fillText(sp.name, lx, 15);
+        g.fillStyle = fg; g.fillText(sp.name, lx, 30);
         lx -= g.measureText(sp.name).width + 4;
         g.strokeStyle = css(sp.color, "#36c"); g.setLineDash(sp.dash || []); g.lineWidth = 2;
-        g.beginPath(); g.moveTo(lx - 14, 11); g.lineTo(lx, 11); g.stroke(); g.setLineDash([]);
+        g.beginPath(); g.moveTo(lx - 14, 26); g.lineTo(lx, 26); g.stroke(); g.setLineDash([]);
         lx -= 24;
       }
     }

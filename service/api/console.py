@@ -25,6 +25,7 @@ from typing import Any
 from fastapi import APIRouter, Request, Response
 from fastapi.responses import FileResponse, RedirectResponse
 
+from service.api.codec import dumps_json
 from service.api.console_jobs import MAX_TWIN_S, ConsoleJobs, Job
 from service.api.validate import is_loopback, token_transport
 from service.api.ws import origin_allowed
@@ -66,7 +67,7 @@ class UploadTooLarge(WrenchError):
 
 
 def _json(obj: Any, status: int = 200) -> Response:
-    return Response(json.dumps(obj, allow_nan=False, default=str), status_code=status, media_type=JSON)
+    return Response(dumps_json(obj), status_code=status, media_type=JSON)
 
 
 def build_console_router(state: Any) -> APIRouter:
@@ -79,7 +80,7 @@ def build_console_router(state: Any) -> APIRouter:
     def access(request: Request, write: bool = False) -> None:
         """Loopback or the registry token; a browser's write from the service's own page or an allowed origin."""
         client = request.client.host if request.client else None
-        if write and not origin_allowed(request.scope, settings.allowed_origins):
+        if write and not origin_allowed(dict(request.scope), settings.allowed_origins):
             raise ConsoleOriginRefused()
         if is_loopback(client):
             return

@@ -209,13 +209,18 @@ class Job:
     def active(self) -> bool:
         return self.state in ("starting", "running")
 
-    def view(self, since: int = -1) -> dict[str, Any]:
+    def view(self, since: int = -1, limit: int = 300) -> dict[str, Any]:
+        """The job's state; a twin's samples after index `since`, at most the newest `limit`.
+
+        A page that fell behind skips ahead: it shows the last seconds, and one answer stays small on the loop.
+        """
         with self.lock:
             out = {"id": self.id, "kind": self.kind, "params": self.params, "state": self.state,
                    "stage": self.stage, "done": self.done, "detail": self.detail, "info": self.info,
                    "result": self.result, "n_samples": self.n_samples, "started": self.started}
             if self.kind == "twin":
-                out["samples"] = [dict(s, i=i) for i, s in self.samples if i > since]
+                fresh = [(i, s) for i, s in itertools.islice(reversed(self.samples), limit) if i > since]
+                out["samples"] = [dict(s, i=i) for i, s in reversed(fresh)]
             return out
 
 

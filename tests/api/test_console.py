@@ -108,3 +108,16 @@ def test_unreadable_recording_ends_the_job_with_the_reason(client: TestClient) -
     assert client.get(f"/ui/jobs/{job['id']}/recording.csv").status_code == 404
     assert client.get(f"/ui/jobs/{job['id']}/report.html").status_code == 404
     assert client.get("/ui/api/jobs/x99").status_code == 404
+
+
+def test_a_twin_view_sends_only_new_samples_and_at_most_the_newest(tmp_path) -> None:
+    from service.api.console_jobs import Job
+
+    job = Job("t1", "twin", {"robot": "iiwa7"}, tmp_path)
+    for k in range(1000):
+        job.samples.append((k, {"t": k / 25.0}))
+    job.n_samples = 1000
+    first = job.view(since=-1, limit=300)["samples"]
+    assert [s["i"] for s in first] == list(range(700, 1000))  # a page that fell behind gets the last 12 s
+    assert [s["i"] for s in job.view(since=995)["samples"]] == [996, 997, 998, 999]
+    assert job.view(since=999)["samples"] == []

@@ -107,6 +107,22 @@ def _json_depth(data: bytes) -> int:
 
 
 def _check_decoded(obj: Any, limits: ParseLimits) -> Any:
+    """The caps of `_walk_decoded`, with a fast path for a streamed sample.
+
+    A sample is one flat object of numbers, short strings and flat lists of numbers: nothing to walk.
+    """
+    if type(obj) is dict and len(obj) <= limits.max_keys:
+        max_s = limits.max_string_chars
+        for key, value in obj.items():
+            t = type(value)
+            if (t is list and value and type(value[0]) in (list, dict, str)) or t is dict or (
+                    t is str and len(value) > max_s) or (type(key) is str and len(key) > max_s):
+                return _walk_decoded(obj, limits)
+        return obj
+    return _walk_decoded(obj, limits)
+
+
+def _walk_decoded(obj: Any, limits: ParseLimits) -> Any:
     """Depth, key count and string length of a decoded body, walked without recursion.
 
     Numeric arrays are not walked element by element: a list is followed through its first elements only (the
@@ -582,9 +598,4 @@ def finite_list(values: Any, n: int, what: str, bound: Bound | None = None) -> l
 
     The checks of service.api.validate.check_vector, with the joint-count error of the HTTP path.
     """
-    def length_error(got: int) -> None:
-        if n == 3:
-            raise ShapeError(what, "[3]", (got,))
-        raise JointCountMismatch(what, n, got)
-
-    return check_vector(values, n, what, bound, length_error)
+    return check_vector(values, n, what, bound, joint_count=n != 3)

@@ -40,6 +40,7 @@ as null there).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -49,9 +50,10 @@ from typing import Any
 import numpy as np
 
 from service.api.errors import InvalidField
-from service.errors import NonFiniteInput, ShapeError, WrenchError
+from service.errors import JointCountMismatch, NonFiniteInput, ShapeError, WrenchError
 
 INT64_MIN, INT64_MAX = -(1 << 63), (1 << 63) - 1
+_FLOATS = frozenset({float})
 BOUND_FACTOR = 10.0
 STANDARD_G = 9.80665
 _NOT_NUMBERS = "expected numbers (no strings, nulls or booleans)"
@@ -90,7 +92,7 @@ class Bound:
     per: tuple[float, ...]
     unit: str
 
-    @property
+    @functools.cached_property
     def low(self) -> float:
         return min(self.per)
 
@@ -224,13 +226,17 @@ def check_magnitude(arr: np.ndarray, what: str, bound: Bound) -> None:
     raise ValueOutOfRange(what, j, float(arr[i, j]), float(per[j]), bound.unit, i)
 
 
-def check_vector(values: Any, n: int, what: str, bound: Bound | None,
-                 length_error: Any = None) -> list[float]:
+def check_vector(values: Any, n: int, what: str, bound: Bound | None, joint_count: bool = False) -> list[float]:
     """One sample's vector (a decoded list of n numbers), checked in plain Python: the streams' hot path.
 
-    Types, length (`length_error(len)` raises the caller's error), finiteness and magnitude, with the same errors
-    as `check_array` on the same values.
+    Types, length (`joint_count`: a wrong length is the HTTP path's JointCountMismatch), finiteness, magnitude,
+    with the same errors as the HTTP path's on the same values. The usual good sample takes a fast path: all
+    floats, and a Euclidean norm (math.hypot: NaN or Inf for any non-finite element, no overflow) within the
+    smallest component bound; anything else is checked element by element for the precise error.
     """
+    if (type(values) is list and len(values) == n and _FLOATS.issuperset(map(type, values))
+            and math.hypot(*values) <= (bound.low if bound is not None else math.inf) and values):
+        return values
     if type(values) is not list:
         if isinstance(values, str | bytes | Mapping) or values is None or not hasattr(values, "__len__"):
             raise InvalidField(what, f"expected a list of {n} numbers, got {type(values).__name__}")
@@ -243,8 +249,8 @@ def check_vector(values: Any, n: int, what: str, bound: Bound | None,
             raise InvalidField(what, _NOT_NUMBERS)
         _check_ints(values, what)
     if len(values) != n:
-        if length_error is not None:
-            length_error(len(values))
+        if joint_count:
+            raise JointCountMismatch(what, n, len(values))
         raise ShapeError(what, f"[{n}]", (len(values),))
     if not all(map(math.isfinite, values)):
         raise NonFiniteInput(what)

@@ -294,11 +294,11 @@ def check_estimate(est: Any, contact: Any = None, single: bool = False) -> None:
     if contact is None:
         checks: list[tuple[str, Any, Any]] = [("wrench", est.wrench, None)]
     else:
-        unobservable = ~np.asarray(contact.observable, dtype=bool)
+        unobservable: np.ndarray = ~np.asarray(contact.observable, dtype=bool)
         checks = [(contact.spec.field_name, contact.values, unobservable),
                   ("noise_gain", contact.noise_gain, unobservable)]
         if contact.sigma is not None:
-            partial = unobservable.any(axis=1)[:, None]
+            partial = np.asarray(unobservable.any(axis=1))[:, None]
             checks.append(("sigma", contact.sigma, np.broadcast_to(partial, np.shape(contact.sigma))))
     if contact is None and getattr(est, "sigma", None) is not None:
         checks.append(("sigma", est.sigma, None))

@@ -81,6 +81,8 @@ def import_bag_cmd(
     from service.importers.bag import import_bag
     from service.recordings import save_recording
 
+    check_output_path(out)
+
     try:
         rec = import_bag(path, robot_id, joints_topic=joints, wrench_topic=wrench, wrench_frame=wrench_frame,
                          effort_is_current=effort_is_current, time_source=time_source,
@@ -108,6 +110,7 @@ def import_table_cmd(
     if data_dir is not None and not data_dir.is_dir():
         console.print(f"[red]error:[/red] --data-dir {data_dir} is not a directory")
         raise typer.Exit(code=2)
+    check_output_path(out)
     try:
         rec, episodes = table_recording(load_map(map_path), map_path, robot_id, out, data_dir=data_dir)
     except WrenchError as exc:

@@ -113,7 +113,7 @@ async function loadModels() {
 }
 
 function benchText(b) {
-  if (!b.length) return "—";
+  if (!b.length) return "none in its manifest";
   return b.map((x) => `${x.name}: ${fig(x.rmse)}` + (x.n ? ` (n ${x.n})` : "")).join("\n");
 }
 

@@ -219,7 +219,8 @@ class Job:
                    "stage": self.stage, "done": self.done, "detail": self.detail, "info": self.info,
                    "result": self.result, "n_samples": self.n_samples, "started": self.started}
             if self.kind == "twin":
-                fresh = [(i, s) for i, s in itertools.islice(reversed(self.samples), limit) if i > since]
+                newest = itertools.islice(reversed(self.samples), limit)
+                fresh = list(itertools.takewhile(lambda pair: pair[0] > since, newest))
                 out["samples"] = [dict(s, i=i) for i, s in reversed(fresh)]
             return out
 

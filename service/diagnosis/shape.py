@@ -162,15 +162,16 @@ def joint_shapes(prep: Prepared, terms: list[Any], residual: np.ndarray) -> dict
         e_best = y - _predict(best, q, s_best, f)
         rho = _lag1(e_best)
         inflate = (1.0 + rho) / max(1.0 - rho, 1e-3)
-        limit = best.sse + DELTA_CHI2 * sigma2 * inflate
+        var = sigma2 * inflate
         # A fit with a structure term the selection did not name counts only where that term is itself
         # supported (it lowers the SSE by DELTA_CHI2 against the same shape without it): an extra column always
         # lowers the SSE a little, and would otherwise widen every interval by collinearity alone.
         plain = {(x.shape, x.v, x.decay, x.vs): x.sse for x in fits if not x.extra_viscous and x.dip is None}
-        var = sigma2 * inflate
-        accepted = [x for x in fits if x.sse <= limit and (
-            (not x.extra_viscous and x.dip is None)
-            or plain.get((x.shape, x.v, x.decay, x.vs), np.inf) - x.sse > DELTA_CHI2 * var)]
+        eligible = [x for x in fits if (not x.extra_viscous and x.dip is None)
+                    or plain.get((x.shape, x.v, x.decay, x.vs), np.inf) - x.sse > DELTA_CHI2 * var]
+        best = min(eligible, key=lambda x: x.sse)
+        limit = best.sse + DELTA_CHI2 * var
+        accepted = [x for x in eligible if x.sse <= limit]
         twin = [x for x in accepted if _is_twin(x, vs0)]
         scale = np.sqrt(sigma2 * inflate)
         params: dict[str, dict[str, float]] = {}

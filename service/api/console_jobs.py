@@ -228,10 +228,11 @@ class Job:
 class ConsoleJobs:
     """The console's jobs of one service instance; at most `max_twins` twins and `max_jobs` analyses at once."""
 
-    def __init__(self, root: Path | None = None, max_twins: int = 2, max_jobs: int = 2):
+    def __init__(self, root: Path | None = None, max_twins: int = 2, max_jobs: int = 2, keep_finished: int = 20):
         self._root = Path(root) if root is not None else None
         self.max_twins = max_twins
         self.max_jobs = max_jobs
+        self.keep_finished = keep_finished
         self._jobs: dict[str, Job] = {}
         self._ids = itertools.count(1)
         self._lock = threading.Lock()
@@ -259,12 +260,20 @@ class ConsoleJobs:
             limit = self.max_twins if kind == "twin" else self.max_jobs
             if len(running) >= limit:
                 raise ConsoleBusy("twin sessions" if kind == "twin" else "analyses", limit)
+            self._prune()
             job_id = f"{kind[0]}{next(self._ids)}"
             out = self.root / job_id
             out.mkdir(parents=True, exist_ok=True)
             job = Job(job_id, kind, params, out)
             self._jobs[job_id] = job
             return job
+
+    def _prune(self) -> None:
+        """Forget the oldest finished jobs beyond keep_finished, with their files (uploads, reports)."""
+        finished = [j for j in self._jobs.values() if not j.active]
+        for job in finished[:max(0, len(finished) - self.keep_finished)]:
+            del self._jobs[job.id]
+            shutil.rmtree(job.out_dir, ignore_errors=True)
 
     def _launch(self, job: Job, target: Any, args: tuple[Any, ...]) -> Job:
         reports = self._ctx.Queue()

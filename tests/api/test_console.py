@@ -121,3 +121,20 @@ def test_a_twin_view_sends_only_new_samples_and_at_most_the_newest(tmp_path) -> 
     assert [s["i"] for s in first] == list(range(700, 1000))  # a page that fell behind gets the last 12 s
     assert [s["i"] for s in job.view(since=995)["samples"]] == [996, 997, 998, 999]
     assert job.view(since=999)["samples"] == []
+
+
+def test_old_finished_jobs_are_forgotten_with_their_files(tmp_path) -> None:
+    from service.api.console_jobs import ConsoleJobs, UnknownJob
+
+    jobs = ConsoleJobs(tmp_path, keep_finished=2)
+    made = []
+    for _ in range(4):
+        job = jobs._new("diagnose", {})
+        (job.out_dir / "report.html").write_text("<html></html>")
+        job.state = "done"
+        made.append(job)
+    running = jobs._new("diagnose", {})  # the fifth: the oldest two finished ones go
+    assert [j.id for j in jobs.list()] == [made[2].id, made[3].id, running.id]
+    assert not made[0].out_dir.exists() and made[3].out_dir.exists()
+    with pytest.raises(UnknownJob):
+        jobs.get(made[0].id)

@@ -18,6 +18,7 @@ queue; one drain thread per job copies those reports into the job's state, which
 
 from __future__ import annotations
 
+import atexit
 import itertools
 import math
 import multiprocessing as mp
@@ -230,6 +231,7 @@ class ConsoleJobs:
 
     def __init__(self, root: Path | None = None, max_twins: int = 2, max_jobs: int = 2, keep_finished: int = 20):
         self._root = Path(root) if root is not None else None
+        self._own_root = False
         self.max_twins = max_twins
         self.max_jobs = max_jobs
         self.keep_finished = keep_finished
@@ -243,6 +245,8 @@ class ConsoleJobs:
         """Where the jobs write (a temporary directory made on the first job: most service instances have none)."""
         if self._root is None:
             self._root = Path(tempfile.mkdtemp(prefix="wrench-console-"))
+            self._own_root = True
+            atexit.register(self.close)  # the service's process ends: its workers and their files go with it
         return self._root
 
     def get(self, job_id: str) -> Job:
@@ -319,11 +323,15 @@ class ConsoleJobs:
         return job
 
     def close(self) -> None:
+        """Stop every worker; remove the jobs' directory when this object made it."""
         for job in self.list():
             if job.process is not None and job.process.is_alive():
                 if job.stop is not None:
                     job.stop.set()
                 job.process.terminate()
+                job.process.join(timeout=5.0)
+        if self._own_root and self._root is not None:
+            shutil.rmtree(self._root, ignore_errors=True)
 
     def file(self, job_id: str, name: str) -> Path:
         job = self.get(job_id)

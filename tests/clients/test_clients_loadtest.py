@@ -73,11 +73,15 @@ def test_loadtest_command(service, tmp_path):
     assert res.exit_code == 0, res.output
     data = json.loads(out.read_text())
     assert data["robot"] == "heavy6" and data["rate_hz"] == 20 and data["transport"] == "ws"
-    assert data["max_sessions"] in (0, 1) and [r["sessions"] for r in data["search"]] == [1]
-    assert [r["sessions"] for r in data["runs"]] == ([1] if data["max_sessions"] else [])
-    assert "largest N" in data["verdict"] or "even 1" in data["verdict"]
-    assert out.with_suffix(".png").stat().st_size > 1000
-    assert "largest N" in res.output or "even 1 session" in res.output
+    # Whether one session holds p99 under 50 ms is the machine's speed: every outcome is checked for what it
+    # implies. The probe found N = 1 or 0; N = 1 is confirmed by a full run, which may still fail under load.
+    assert data["search_found"] in (0, 1) and [r["sessions"] for r in data["search"]] == [1]
+    assert [r["sessions"] for r in data["runs"]] == ([1] if data["search_found"] else [])
+    assert data["max_sessions"] == int(bool(data["runs"]) and data["runs"][0]["p99_under_period"])
+    held = data["max_sessions"] == 1
+    assert data["verdict"].startswith("largest N with p99 under" if held else "no N keeps p99 under"), data
+    assert not data["runs"] or out.with_suffix(".png").stat().st_size > 1000  # the runs' histogram
+    assert ("largest N" if held else "no N keeps") in res.output
 
 
 def test_loadtest_command_http(service, tmp_path):

@@ -21,7 +21,9 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
 def hello(ws, **kw):
-    ws.send_text(json.dumps({"type": "hello", "rate_hz": 1000, **kw}))
+    """Open a lossless session (deadline_s 0: every sample answered, in order) unless kw says otherwise: with a
+    deadline, whether a 1 kHz sample is answered or skipped is the machine's speed (test_api_realtime.py)."""
+    ws.send_text(json.dumps({"type": "hello", "rate_hz": 1000, "deadline_s": 0, **kw}))
     info = json.loads(ws.receive_text())
     assert info["type"] == "session", info
     return info
@@ -279,8 +281,8 @@ def test_concurrent_sessions_answer_like_single_ones(client, registry, iiwa_samp
     b = registry.get("iiwa7")
     est = b.estimator.estimate(JointInputs.build(b.robot, q, tau=tau))
     with client.websocket_connect(STREAM) as w1, client.websocket_connect(STREAM) as w2:
-        hello(w1, deadline_s=0)  # lossless: with a deadline, which pipelined samples are answered is the machine's
-        hello(w2, deadline_s=0)  # speed (tests/api/test_api_realtime.py)
+        hello(w1)
+        hello(w2)
         for i in range(10):
             for ws in (w1, w2):
                 ws.send_text(json.dumps({"seq": i, "q": q[i].tolist(), "tau": tau[i].tolist()}))

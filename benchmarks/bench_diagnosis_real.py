@@ -117,7 +117,7 @@ def hopper(out_dir: Path | None) -> dict:
         robot = get_robot(str(urdf))
         rec = load_recording(rec_path, robot=robot)
         cut = int(0.7 * rec.n_samples)
-        rec_fit, rec_held = rec.slice(slice(0, cut)), rec.slice(slice(cut, rec.n_samples))
+        rec_fit, rec_held = rec.slice(np.arange(cut)), rec.slice(np.arange(cut, rec.n_samples))
         t0 = time.perf_counter()
         report = diagnose(rec_fit, robot, seed=0)
         other = predict_other(report, rec_held, robot)

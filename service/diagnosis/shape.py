@@ -169,6 +169,8 @@ def joint_shapes(prep: Prepared, terms: list[Any], residual: np.ndarray) -> dict
         plain = {(x.shape, x.v, x.decay, x.vs): x.sse for x in fits if not x.extra_viscous and x.dip is None}
         eligible = [x for x in fits if (not x.extra_viscous and x.dip is None)
                     or plain.get((x.shape, x.v, x.decay, x.vs), np.inf) - x.sse > DELTA_CHI2 * var]
+        if not eligible:
+            continue
         best = min(eligible, key=lambda x: x.sse)
         limit = best.sse + DELTA_CHI2 * var
         accepted = [x for x in eligible if x.sse <= limit]

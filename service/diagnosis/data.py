@@ -151,8 +151,10 @@ def estimate_noise(residual: np.ndarray, episode_rows: list[np.ndarray]) -> np.n
     mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
     est = 1.4826 * mad / np.sqrt(6.0)
     # A quantised channel at a high rate has most second differences exactly 0 (MAD 0): the RMS of the second
-    # differences is then the estimate (an upper bound: sparse jumps count too).
-    rms = np.sqrt(np.mean(d2**2, axis=0)) / np.sqrt(6.0)
+    # differences without their largest 1 % (sparse jumps: friction reversals) is then the estimate.
+    a = np.abs(d2)
+    keep = a <= np.percentile(a, 99, axis=0)
+    rms = np.sqrt(np.sum(np.where(keep, d2**2, 0.0), axis=0) / np.maximum(keep.sum(axis=0), 1)) / np.sqrt(6.0)
     return np.where(mad > 0, est, rms)
 
 

@@ -124,3 +124,18 @@ def test_independent_scoring_rules():
         {"name": "stribeck", "params": [{"key": "fc_j3"}, {"key": "fs_j3"}, {"key": "vs_j3"}]},
         {"name": "mass_error", "params": [{"key": "mass_j2"}, {"key": "com_x_j4"}]}]})
     assert _named_units(report) == [("coulomb", 1), ("coulomb", 4), ("stribeck", 2), ("mass_error", None)]
+
+
+def test_noise_floor_of_a_quantised_channel_with_friction_reversals():
+    """MAD of the second differences is 0 for a coarsely quantised channel; sparse jumps must not become noise."""
+    from service.diagnosis.data import estimate_noise
+
+    rng = np.random.default_rng(0)
+    n = 5000
+    rows = [np.arange(n)]
+    noise = np.round(rng.normal(0.0, 0.01, (n, 1)) / 0.02) * 0.02  # std 0.01, LSB 0.02
+    steps = np.where(np.sin(np.arange(n) / 300.0) > 0, 3.0, -3.0)[:, None]  # friction reversals, 3 N·m
+    expected = np.sqrt(np.var(noise))  # the quantised channel's own std
+    assert estimate_noise(noise, rows)[0] == pytest.approx(expected, rel=0.25)
+    assert estimate_noise(noise + steps, rows)[0] == pytest.approx(expected, rel=0.25)
+    assert estimate_noise(steps, rows)[0] == 0.0

@@ -152,6 +152,14 @@ class Realtime:
 
     # --- handling ---------------------------------------------------------------------------------------------------
     def _skip(self, obj: Any) -> None:
+        # A skipped sample is still checked: a bad one gets its error frame (nothing bad passes unanswered) and
+        # is neither counted as skipped nor folded into a stateful model's state.
+        problem = self.session.check(obj)
+        if problem is not None:
+            self.session.state.metrics.errors.labels(reason(problem)).inc()
+            seq = obj.get("seq") if isinstance(obj, dict) else None
+            self.outbox.append((error_frame(problem, seq if type(seq) is int else None), None))
+            return
         self.skipped += 1
         self.session.metrics.n_skipped += 1
         if self.fold_max:
@@ -179,6 +187,11 @@ class Realtime:
         seq = obj.get("seq")
         seq = seq if type(seq) is int else None
         if t0 > t_read + deadline:  # the newest, and already late: an honest "none"
+            problem = session.check(obj)
+            if problem is not None:  # a bad sample gets its error, late or not
+                session.state.metrics.errors.labels(reason(problem)).inc()
+                self.outbox.append((error_frame(problem, seq), None))
+                return
             session.metrics.n_late += 1
             count = self.skipped + 1
             self.skipped = 0

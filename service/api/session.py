@@ -380,6 +380,20 @@ class StreamSession:
             est, row = self.est_session.step(prepared[0]), 0
         return self.finish(prepared, est, row, t_recv, t1, time.perf_counter())
 
+    def check(self, msg: Any) -> WrenchError | None:
+        """The checks of `prepare` alone (a skipped sample): the error a bad sample gets, None for a good one.
+
+        The causal differentiator is not stepped (the sample is not estimated).
+        """
+        diff, self.differentiator = self.differentiator, None
+        try:
+            self.prepare(msg)
+        except WrenchError as exc:
+            return exc
+        finally:
+            self.differentiator = diff
+        return None
+
     async def sample_folded(self, earlier: list[dict[str, Any]], msg: dict[str, Any],
                             t_recv: float) -> tuple[dict[str, Any], int]:
         """A stateful model's answer to `msg` after stepping through the skipped samples `earlier` first.

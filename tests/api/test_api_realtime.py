@@ -53,7 +53,7 @@ class SlowEstimates:
         return out
 
 
-def run_endpoint(app, hello: dict, per_call: int, rounds: int, delay_s: float):
+def run_endpoint(app, hello: dict, per_call: int, rounds: int, delay_s: float, bad_every: int = 0):
     """A client that sends `per_call` new samples during every estimate (faster than the server), `rounds` times.
 
     Drives the real endpoint over an in-process ASGI connection; returns the frames sent and the slow wrapper.
@@ -71,9 +71,11 @@ def run_endpoint(app, hello: dict, per_call: int, rounds: int, delay_s: float):
         frames: list[dict] = []
 
         def sample():
-            arrived[sent_samples[0]] = time.perf_counter()
-            incoming.put_nowait({"type": "websocket.receive",
-                                 "text": json.dumps({"seq": sent_samples[0], "q": Q, "tau": TAU})})
+            seq = sent_samples[0]
+            arrived[seq] = time.perf_counter()
+            bad = bad_every and seq % bad_every == bad_every - 1
+            q = [True, *Q[1:]] if bad else Q  # a boolean joint position: refused on every transport
+            incoming.put_nowait({"type": "websocket.receive", "text": json.dumps({"seq": seq, "q": q, "tau": TAU})})
             sent_samples[0] += 1
 
         def arrivals():
@@ -93,6 +95,8 @@ def run_endpoint(app, hello: dict, per_call: int, rounds: int, delay_s: float):
                     n += 1 + f.get("skipped", 0)
                 elif f["type"] == "skipped":
                     n += f["count"]
+                elif f["type"] == "error":
+                    n += 1
             return n
 
         async def receive():
@@ -149,6 +153,23 @@ def test_overload_answers_are_never_older_than_the_deadline_plus_one_estimate(se
     skipped_total = sum(a["skipped"] for a in answers) + sum(f["count"] - 1 for f in skipped_frames)
     assert metrics.samples_skipped.labels("iiwa7", "jacobian", "websocket")._value.get() == skipped_total
     assert metrics.samples_late.labels("iiwa7", "jacobian", "websocket")._value.get() == len(skipped_frames)
+
+
+def test_a_bad_sample_gets_its_error_even_when_a_newer_one_supersedes_it(settings, registry):
+    """Skipping is for good samples only: every bad sample is checked and answered with its error frame."""
+    app = create_app(settings, registry)
+    # 4 samples arrive per estimate (seq 4k+1 .. 4k+4, the newest 4k+4 is estimated): seq 4k+3 is bad, so every
+    # bad sample is one a newer sample supersedes
+    frames, _slow, n_sent, _ = run_endpoint(app, {"rate_hz": 1000, "deadline_s": 0.02}, per_call=4, rounds=6,
+                                            delay_s=0.1, bad_every=4)
+    rest = frames[1:]
+    errors = [f for f in rest if f["type"] == "error"]
+    bad_seqs = [s for s in range(n_sent) if s % 4 == 3]
+    assert sorted(f["seq"] for f in errors) == bad_seqs
+    assert all(f["error"] == "invalid_field" for f in errors)
+    answers = [f for f in rest if f["type"] == "answer"]
+    skipped = sum(a["skipped"] for a in answers) + sum(f["count"] for f in rest if f["type"] == "skipped")
+    assert len(answers) + skipped + len(errors) == n_sent and skipped > 0
 
 
 def test_without_a_deadline_every_sample_is_answered_and_the_age_grows(settings, registry):

@@ -122,7 +122,11 @@ def build_urdf_model(desc: RobotDescription, urdf: UrdfSource) -> pin.Model:
         lock_ids.append(jid)
         if name in lock:
             q_ref[full.joints[jid].idx_q] = lock[name]
-    reduced = pin.buildReducedModel(full, lock_ids, q_ref) if lock_ids else full
+    try:
+        reduced = pin.buildReducedModel(full, lock_ids, q_ref) if lock_ids else full
+    except (ValueError, RuntimeError) as exc:  # Pinocchio's message names the frame or joint it stumbled on
+        raise RobotDescriptionError(urdf_path, f"locking the joints not in urdf_joints failed in Pinocchio: {exc}; "
+                                               "check the URDF's frame and joint names") from None
     reduced_names = list(reduced.names)[1:]
     if reduced_names != list(keep):
         raise RobotDescriptionError(urdf_path, f"joint order after locking is {reduced_names}, expected {keep}")

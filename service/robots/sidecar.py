@@ -116,10 +116,38 @@ def read_urdf(path: Path, named_by: str) -> UrdfSource:
     return UrdfSource(path=str(path), sha256=hashlib.sha256(data).hexdigest(), xml=xml)
 
 
+def distinct_frame_names(xml: str) -> str:
+    """The URDF with every fixed joint that shares its name with a link renamed `<name>_joint`.
+
+    Vendor URDFs (Baxter's `left_hand`, ...) name a fixed joint like its child link; Pinocchio makes a frame of
+    each, and locking joints then fails on the two frames of one name. Only such fixed joints change (they move
+    nothing and no sidecar names them); the identity still hashes the original bytes.
+    """
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.fromstring(xml)
+    except ET.ParseError:
+        return xml  # Pinocchio's parser names the problem
+    links = {link.get("name") for link in root.iter("link")}
+    taken = links | {j.get("name") for j in root.iter("joint")}
+    changed = False
+    for joint in root.iter("joint"):
+        name = joint.get("name")
+        if joint.get("type") == "fixed" and name in links:
+            new = f"{name}_joint"
+            while new in taken:
+                new += "_"
+            joint.set("name", new)
+            taken.add(new)
+            changed = True
+    return ET.tostring(root, encoding="unicode") if changed else xml
+
+
 def parse_urdf(src: UrdfSource) -> pin.Model:
     """The full Pinocchio model of a URDF (every joint movable; meshes are not needed for dynamics)."""
     try:
-        return pin.buildModelFromXML(src.xml)
+        return pin.buildModelFromXML(distinct_frame_names(src.xml))
     except Exception as exc:  # pinocchio raises plain RuntimeError/ValueError on a bad URDF
         raise RobotDescriptionError(src.path, f"pinocchio could not parse the URDF: {exc}") from exc
 

@@ -313,3 +313,26 @@ def test_two_sidecars_of_one_robot_each_show_their_own_defaults(arm):
     assert shown["explicit.yaml"]["identity"] == shown["arm3.yaml"]["identity"]
     assert "id" in shown["arm3.yaml"]["defaulted"] and "reach" in shown["arm3.yaml"]["defaulted"]
     assert "id" not in shown["explicit.yaml"]["defaulted"] and "reach" not in shown["explicit.yaml"]["defaulted"]
+
+
+def test_a_fixed_joint_named_like_its_link_still_builds(tmp_path):
+    """Vendor URDFs (Baxter) name fixed joints like their child links: locking joints must still work."""
+    urdf = """<robot name="dup">
+  <link name="base"/>
+  <link name="upper"><inertial><mass value="1"/><origin xyz="0 0 0.1"/>
+    <inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="lower"><inertial><mass value="0.5"/><origin xyz="0 0 0.1"/>
+    <inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="hand"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="upper"/><axis xyz="0 1 0"/>
+    <limit lower="-2" upper="2" effort="50" velocity="2"/></joint>
+  <joint name="j2" type="revolute"><parent link="upper"/><child link="lower"/><origin xyz="0 0 0.3"/>
+    <axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="30" velocity="2"/></joint>
+  <joint name="hand" type="fixed"><parent link="lower"/><child link="hand"/><origin xyz="0 0 0.3"/></joint>
+</robot>
+"""
+    (tmp_path / "dup.urdf").write_text(urdf)
+    (tmp_path / "dup.yaml").write_text("convention: urdf\nurdf: dup.urdf\nurdf_joints: [j2]\nurdf_lock: {j1: 0.3}\n"
+                                       "flange_parent: hand\nsensing: {mode: joint_torque}\n")
+    robot = get_robot(tmp_path / "dup.urdf")
+    assert robot.dof == 1 and robot.joint_names == ("j2",)

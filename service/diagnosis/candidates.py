@@ -26,7 +26,7 @@ constant, a Dahl presliding distance) are chosen on a grid. Linearisations are a
 Every coefficient has a plausible scale (from the ranges the effect library documents for its random draws): it
 sets a weak ridge prior (3 scales) and the identifiability test (posterior std below 5 % of the scale).
 Noise, quantisation, current ripple and commutation are not candidates: they are the sensor floor (zero-mean,
-random) or out of the issue's list (see the report's notes).
+random) or effects the library does not model (see the report's notes).
 """
 
 from __future__ import annotations

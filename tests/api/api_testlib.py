@@ -28,3 +28,36 @@ def bundle_tar(root: Path, robot: str, version: str, damping: float) -> bytes:
         tar.add(path, arcname=version)
     shutil.rmtree(path)
     return buf.getvalue()
+
+
+def serve_in_thread(app, deadline_s: float = 120.0, **config):  # type: ignore[no-untyped-def]
+    """Run `app` under uvicorn in a daemon thread on a free loopback port; return (server, thread, port).
+
+    Returns once the server has bound its socket: an event set by uvicorn's startup, waited on (not a sleep);
+    deadline_s only bounds a failure. Stop it with `server.should_exit = True; thread.join()`.
+    """
+    import threading
+    import time
+
+    import uvicorn
+
+    from service.api.cli import UVICORN
+
+    class _Server(uvicorn.Server):
+        ready = threading.Event()
+
+        async def startup(self, sockets=None):  # type: ignore[no-untyped-def]
+            await super().startup(sockets=sockets)
+            self.ready.set()
+
+    options = {"host": "127.0.0.1", "port": 0, "log_level": "warning", **UVICORN, **config}
+    server = _Server(uvicorn.Config(app, **options))
+    server.ready = threading.Event()  # one per server
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + deadline_s
+    while not server.ready.wait(timeout=1.0):
+        assert thread.is_alive(), "the server thread ended without starting"
+        assert time.monotonic() < deadline, f"the server did not start within {deadline_s:g} s"
+    assert server.started, "the server stopped during its start-up"
+    return server, thread, server.servers[0].sockets[0].getsockname()[1]

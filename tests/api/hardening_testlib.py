@@ -6,8 +6,6 @@ from __future__ import annotations
 import json
 import math
 import shutil
-import threading
-import time
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -15,11 +13,9 @@ from typing import Any
 import grpc
 import httpx
 import msgpack
-import uvicorn
-from api_testlib import TOKEN
+from api_testlib import TOKEN, serve_in_thread
 
 from service.api.app import create_app
-from service.api.cli import UVICORN
 from service.api.proto import wrench_pb2 as pb
 from service.api.proto import wrench_pb2_grpc as pb_grpc
 from service.api.settings import Settings
@@ -39,15 +35,7 @@ def start_live(template: Path, tmp: Path, **overrides: Any) -> SimpleNamespace:
     registry = Registry(root, TOKEN)
     settings = Settings(registry=root, token=TOKEN, grpc_port=0, **overrides)
     app = create_app(settings, registry)
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, **UVICORN, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + WAIT_S
-    while not (server.started or not thread.is_alive()):
-        assert time.monotonic() < deadline, "the server did not start"
-        time.sleep(0.02)
-    assert server.started, "the server thread ended without starting"
-    port = server.servers[0].sockets[0].getsockname()[1]
+    server, thread, port = serve_in_thread(app, deadline_s=WAIT_S)
     channel = grpc.insecure_channel(f"127.0.0.1:{app.state.wrench.grpc_port}")
     return SimpleNamespace(url=f"http://127.0.0.1:{port}", ws=f"ws://127.0.0.1:{port}", app=app, server=server,
                            thread=thread, channel=channel, stub=pb_grpc.WrenchStub(channel), registry=registry,

@@ -17,7 +17,7 @@ import grpc
 import httpx
 import numpy as np
 import pytest
-import uvicorn
+from api_testlib import serve_in_thread
 from starlette.websockets import WebSocketDisconnect
 
 from service.api.app import create_app
@@ -277,13 +277,7 @@ def test_per_client_cap(settings, registry):
 def live_grpc(settings, registry):
     settings = settings.model_copy(update={"grpc_port": 0, "max_sessions": 1, "hello_timeout_s": 0.3})
     app = create_app(settings, registry)
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    while not (server.started or not thread.is_alive()):  # a condition, polled: however long the start takes
-        time.sleep(0.01)
-    assert server.started
-    port = server.servers[0].sockets[0].getsockname()[1]
+    server, thread, port = serve_in_thread(app)
     channel = grpc.insecure_channel(f"127.0.0.1:{app.state.wrench.grpc_port}")
     yield SimpleNamespace(app=app, stub=pb_grpc.WrenchStub(channel), url=f"http://127.0.0.1:{port}")
     channel.close()

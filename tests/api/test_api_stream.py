@@ -8,7 +8,7 @@ import json
 import msgpack
 import numpy as np
 import pytest
-from api_testlib import TOKEN
+from api_testlib import TOKEN, serve_in_thread
 from starlette.websockets import WebSocketDisconnect
 
 from service.api.outqueue import OutQueue, SlowConsumer
@@ -495,27 +495,17 @@ def test_tool_gravity_stream_with_ft_equals_the_batch(sensor_client):
 @pytest.fixture
 def sensor_grpc(sensor_registry):
     """The app over the sensor registry with its gRPC server on a free port (uvicorn on loopback)."""
-    import threading
-    import time
 
     import grpc
-    import uvicorn
 
     from service.api.app import create_app
-    from service.api.cli import UVICORN
     from service.api.proto import wrench_pb2_grpc as pb_grpc
     from service.api.settings import Settings
     from service.bundles.registry import Registry
 
     registry = Registry(sensor_registry, TOKEN)
     app = create_app(Settings(registry=sensor_registry, token=TOKEN, grpc_port=0), registry)
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, **UVICORN, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 120  # bounds a failure only: returns once the server has started
-    while not server.started:
-        assert time.monotonic() < deadline and thread.is_alive(), "server did not start"
-        time.sleep(0.02)
+    server, thread, _port = serve_in_thread(app)
     channel = grpc.insecure_channel(f"127.0.0.1:{app.state.wrench.grpc_port}")
     yield pb_grpc.WrenchStub(channel), registry
     channel.close()

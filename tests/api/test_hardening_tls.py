@@ -5,17 +5,14 @@ from __future__ import annotations
 import shutil
 import ssl
 import subprocess
-import threading
-import time
 
 import grpc
 import httpx
 import pytest
-import uvicorn
-from api_testlib import TOKEN
+from api_testlib import TOKEN, serve_in_thread
 
 from service.api.app import create_app
-from service.api.cli import UVICORN, tls_options
+from service.api.cli import tls_options
 from service.api.proto import wrench_pb2 as pb
 from service.api.proto import wrench_pb2_grpc as pb_grpc
 from service.api.settings import Settings
@@ -39,16 +36,7 @@ def test_https_wss_and_grpc_tls_serve_with_one_pair(registry_dir, cert_pair):
     cert, key = cert_pair
     settings = Settings(registry=registry_dir, token=TOKEN, grpc_port=0, tls_certfile=cert, tls_keyfile=key)
     app = create_app(settings, Registry(registry_dir, TOKEN))
-    config = uvicorn.Config(app, host="127.0.0.1", port=0, **UVICORN, **tls_options(settings), log_level="warning")
-    server = uvicorn.Server(config)
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 120
-    while not server.started and thread.is_alive():
-        assert time.monotonic() < deadline
-        time.sleep(0.02)
-    assert server.started
-    port = server.servers[0].sockets[0].getsockname()[1]
+    server, thread, port = serve_in_thread(app, **tls_options(settings))
     try:
         ctx = ssl.create_default_context(cafile=str(cert))
         r = httpx.post(f"https://127.0.0.1:{port}/v1/robots/iiwa7/wrench", json={"q": Q, "tau": TAU}, verify=ctx)

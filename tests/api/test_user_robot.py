@@ -5,19 +5,16 @@ from __future__ import annotations
 
 import json
 import shutil
-import threading
-import time
 from pathlib import Path
 
 import grpc
 import httpx
 import numpy as np
 import pytest
-import uvicorn
+from api_testlib import serve_in_thread
 from fastapi.testclient import TestClient
 
 from service.api.app import create_app
-from service.api.cli import UVICORN
 from service.api.proto import wrench_pb2 as pb
 from service.api.proto import wrench_pb2_grpc as pb_grpc
 from service.api.settings import Settings
@@ -44,14 +41,7 @@ def served(tmp_path_factory):
     assert made.robot_id == ROBOT and made.version == "pfem-1"
     registry = Registry(root)
     app = create_app(Settings(registry=root, grpc_port=0), registry)
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, **UVICORN, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 30
-    while not server.started:
-        assert time.monotonic() < deadline and thread.is_alive(), "server did not start"
-        time.sleep(0.02)
-    port = server.servers[0].sockets[0].getsockname()[1]
+    server, thread, port = serve_in_thread(app)
     channel = grpc.insecure_channel(f"127.0.0.1:{app.state.wrench.grpc_port}")
     yield {"url": f"http://127.0.0.1:{port}", "ws": f"ws://127.0.0.1:{port}", "stub": pb_grpc.WrenchStub(channel),
            "registry": registry}

@@ -9,12 +9,13 @@ import hmac
 import tempfile
 import time
 from collections.abc import AsyncIterator
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 from fastapi import APIRouter, Depends, Request, Response
 from fastapi.responses import StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from starlette.formparsers import MultiPartException, MultiPartParser
 
 from service.api.codec import (
     FLAG_STALE_MODEL,
@@ -81,8 +82,8 @@ def _builtin(obj: Any) -> Any:
     return obj
 
 
-async def read_body(request: Request, limit: int) -> bytes:
-    """The request body, refused with 413 as soon as it exceeds `limit` bytes (Content-Length or streamed)."""
+async def limited_stream(request: Request, limit: int) -> AsyncIterator[bytes]:
+    """The request body's chunks as they arrive, refused with 413 beyond `limit` bytes (Content-Length or streamed)."""
     declared = request.headers.get("content-length")
     if declared is not None:
         try:
@@ -91,34 +92,35 @@ async def read_body(request: Request, limit: int) -> bytes:
             raise InvalidField("content-length", "not an integer") from None
         if size > limit:
             raise BodyTooLarge(limit)
-    chunks: list[bytes] = []
     total = 0
     async for chunk in request.stream():
         total += len(chunk)
         if total > limit:
             raise BodyTooLarge(limit)
-        chunks.append(chunk)
-    body = b"".join(chunks)
-    request._body = body  # later request.form() reads the cached body
+        yield chunk
+
+
+async def read_body(request: Request, limit: int) -> bytes:
+    """The request body, refused with 413 as soon as it exceeds `limit` bytes (Content-Length or streamed)."""
+    body = b"".join([chunk async for chunk in limited_stream(request, limit)])
+    request._body = body  # later readers of the request see the cached body
     return body
 
 
 async def spool_body(request: Request, limit: int, out: Any) -> int:
     """Write the request body to the file `out` as it arrives, refused with 413 beyond `limit` bytes; its size."""
-    declared = request.headers.get("content-length")
-    if declared is not None:
-        try:
-            if int(declared) > limit:
-                raise BodyTooLarge(limit)
-        except ValueError:
-            raise InvalidField("content-length", "not an integer") from None
     total = 0
-    async for chunk in request.stream():
+    async for chunk in limited_stream(request, limit):
         total += len(chunk)
-        if total > limit:
-            raise BodyTooLarge(limit)
         out.write(chunk)  # page cache: microseconds per chunk
     return total
+
+
+def _size(fh: IO[bytes]) -> int:
+    fh.seek(0, 2)
+    size = fh.tell()
+    fh.seek(0)
+    return size
 
 
 async def estimate_batch(bundle: Any, inputs: JointInputs, chunk: int) -> WrenchEstimate:
@@ -371,21 +373,29 @@ def build_router(state: Any) -> APIRouter:
                 spool.seek(0)
                 await write(state.registry.upload, robot, version, spool, token)
             return json_response({"robot": robot, "version": version, "active": state.active_version(robot)}, 201)
-        await read_body(request, settings.max_upload_bytes)  # size-checked (413) before the parts are parsed
-        data: bytes | dict[str, bytes]
-        form = await request.form(max_files=512, max_part_size=settings.max_upload_bytes)
-        part = form.get("bundle")
-        if part is not None and not isinstance(part, str):
-            data = await part.read()
-        else:
-            files = [f for f in form.getlist("files") if not isinstance(f, str)]
-            if not files:
-                raise InvalidField("bundle", "a multipart upload needs a file field 'bundle' (a tar) or "
-                                             "'files' fields named by their path in the bundle")
-            data = {str(f.filename): await f.read() for f in files}
-        if not data:
-            raise InvalidField("body", "empty upload: send the bundle as a tar")
-        await write(state.registry.upload, robot, version, data, token)
+        # The parts are parsed as the body arrives (413 beyond the limit) and each file part is spooled to a
+        # temporary file, so concurrent uploads wait for the registry write on disk, not in memory.
+        data: IO[bytes] | dict[str, IO[bytes]]
+        try:
+            form = await MultiPartParser(request.headers, limited_stream(request, settings.max_upload_bytes),
+                                         max_files=512, max_part_size=settings.max_upload_bytes).parse()
+        except MultiPartException as exc:
+            raise InvalidField("body", f"not a readable multipart form: {exc.message}") from None
+        try:
+            part = form.get("bundle")
+            if part is not None and not isinstance(part, str):
+                data = part.file
+            else:
+                files = [f for f in form.getlist("files") if not isinstance(f, str)]
+                if not files:
+                    raise InvalidField("bundle", "a multipart upload needs a file field 'bundle' (a tar) or "
+                                                 "'files' fields named by their path in the bundle")
+                data = {str(f.filename): f.file for f in files}
+            if not data or (not isinstance(data, dict) and _size(data) == 0):
+                raise InvalidField("body", "empty upload: send the bundle as a tar")
+            await write(state.registry.upload, robot, version, data, token)
+        finally:
+            await form.close()
         return json_response({"robot": robot, "version": version, "active": state.active_version(robot)}, 201)
 
     @r.post("/v1/robots/{robot}/models/{version}/activate", response_model=RegistryChange, responses=write_errors,

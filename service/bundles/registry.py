@@ -619,12 +619,13 @@ class Registry:
             self._swap(loaded={(robot, version): entry})
         return entry
 
-    def upload(self, robot: str, version: str, data: bytes | Path | str | IO[bytes] | Mapping[str, bytes],
+    def upload(self, robot: str, version: str,
+               data: bytes | Path | str | IO[bytes] | Mapping[str, bytes | IO[bytes]],
                token: str | None, activate: bool = False) -> VersionInfo:
         """Add a new version, verified before it appears; never overwrites.
 
         `data`: a tar (bytes, file object or .tar path; gzip/xz/bz2 fine), a bundle directory, or a mapping
-        {relative path: bytes} (a multipart upload).
+        {relative path: bytes or a binary file object} (a multipart upload, its parts spooled to disk).
         """
         self._authorize(token)
         check_name("robot", robot)
@@ -716,7 +717,8 @@ class Registry:
             for name, content in data.items():
                 rel = self._member_path(robot, version, str(name))
                 take(0, str(rel))
-                write(rel, iter([bytes(content)]))
+                write(rel, iter([bytes(content)]) if isinstance(content, bytes | bytearray | memoryview)
+                      else _file_chunks(content))
             return
         if isinstance(data, str | Path) and Path(data).is_dir():
             src = Path(data)
@@ -793,4 +795,9 @@ def _read_chunks(fh: IO[bytes]) -> Iterator[bytes]:
 
 def _chunks(path: Path) -> Iterator[bytes]:
     with open(path, "rb") as fh:
-        yield from iter(lambda: fh.read(1 << 16), b"")
+        yield from _file_chunks(fh)
+
+
+def _file_chunks(fh: IO[bytes]) -> Iterator[bytes]:
+    fh.seek(0)
+    yield from iter(lambda: fh.read(1 << 16), b"")

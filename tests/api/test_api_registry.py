@@ -75,6 +75,48 @@ def test_multipart_upload(client, tmp_path):
     assert r.status_code == 201, r.text
 
 
+def test_multipart_parts_reach_the_registry_as_files_not_bytes(client, registry, tmp_path, monkeypatch):
+    """A multipart upload is parsed as it arrives; each part is a (spooled) file handed on as a file object."""
+    data = bundle_tar(tmp_path / "staging", "iiwa7", "dls-9", 0.2)
+    seen = []
+    real = registry.upload
+
+    def upload(robot, version, payload, token, activate=False):
+        seen.append(payload)
+        return real(robot, version, payload, token, activate)
+
+    monkeypatch.setattr(registry, "upload", upload)
+    r = client.put("/v1/robots/iiwa7/models/dls-9", files={"bundle": ("dls-9.tar", data, "application/x-tar")},
+                   headers=AUTH)
+    assert r.status_code == 201, r.text
+    assert hasattr(seen[0], "read") and not isinstance(seen[0], bytes | bytearray)
+    # the 'files' form: one file part per bundle file, named by its path in the bundle
+    with tarfile.open(fileobj=io.BytesIO(bundle_tar(tmp_path / "staging2", "iiwa7", "dls-10", 0.2))) as tar:
+        members = [m for m in tar.getmembers() if m.isfile()]
+        root = members[0].name.split("/")[0]
+        parts = [("files", (m.name.removeprefix(root + "/"), tar.extractfile(m).read())) for m in members]
+    r = client.put("/v1/robots/iiwa7/models/dls-10", files=parts, headers=AUTH)
+    assert r.status_code == 201, r.text
+    assert isinstance(seen[1], dict) and all(hasattr(f, "read") for f in seen[1].values())
+    versions = [v["version"] for v in client.get("/v1/robots/iiwa7/models").json()["versions"]]
+    assert {"dls-9", "dls-10"} <= set(versions)
+
+
+def test_multipart_limit_and_malformed_forms(settings, registry):
+    settings = settings.model_copy(update={"max_upload_bytes": 2000})
+    with TestClient(create_app(settings, registry)) as c:
+        r = c.put("/v1/robots/iiwa7/models/big-2", files={"bundle": ("b.tar", b"x" * 5000)}, headers=AUTH)
+        assert r.status_code == 413 and r.json()["error"] == "body_too_large"
+        r = c.put("/v1/robots/iiwa7/models/bad-2", content=b"--nope\r\nno headers", headers={
+            **AUTH, "content-type": "multipart/form-data"})  # no boundary
+        assert r.status_code == 422 and r.json()["error"] == "invalid_field"
+        assert r.json()["detail"].startswith("body: not a readable multipart form")
+        r = c.put("/v1/robots/iiwa7/models/bad-3", files={"other": ("x.bin", b"abc")}, headers=AUTH)
+        assert r.status_code == 422 and "needs a file field 'bundle'" in r.json()["detail"]
+        r = c.put("/v1/robots/iiwa7/models/bad-4", files={"bundle": ("x.tar", b"")}, headers=AUTH)
+        assert r.status_code == 422 and r.json()["detail"] == "body: empty upload: send the bundle as a tar"
+
+
 def test_corrupt_upload_is_refused_and_the_active_version_keeps_serving(client, tmp_path):
     good = bundle_tar(tmp_path / "staging", "iiwa7", "bad-1", 0.1)
     # Tamper with the manifest's damping after hashing: the bundle no longer verifies.

@@ -1,8 +1,9 @@
 """The FastAPI app factory: `create_app(settings)` builds one service instance (tests pass their own settings).
 
 Routes are under /v1 (OpenAPI at /docs); `/healthz`, `/readyz` and `/metrics` beside them; the WebSocket
-stream at /v1/robots/{robot}/stream; gRPC (when `settings.grpc_port` is set) on its own port, started in the
-app's lifespan on the same event loop. One exception handler turns every `WrenchError` into
+stream at /v1/robots/{robot}/stream; gRPC (when `settings.grpc_port` is set) and the lean WebSocket stream
+(`settings.stream_port`, service.api.leanws) each on its own port, started in the app's lifespan on the same
+event loop. One exception handler turns every `WrenchError` into
 `{"error": reason, "detail": message}` with the error's HTTP status; anything unexpected becomes a 500 with no
 traceback in the answer (it goes to the server log).
 """
@@ -44,6 +45,8 @@ Sensorless contact-wrench estimation for robot controllers.
   rate) every sample is answered in order and a slow reader loses the oldest queued answers (`dropped`).
   Admission: `max_sessions` counts connections from their accept, a hello must come within `hello_timeout_s`,
   `max_sessions_per_client` per address; refusals close with 4503 / 4408 / 4429 and the reason.
+* The same stream on the lean WebSocket port (`wrench serve --stream-port`, off by default): same protocol,
+  admission and close codes at a lower cost per sample.
 * gRPC: `service/api/proto/wrench.proto` (`Estimate`, `Stream`) on the gRPC port.
 * Joints outside their limits are flagged (`joint_limit`) or refused (422) by `WRENCH_JOINT_LIMIT_POLICY`.
 * Registry writes need `Authorization: Bearer <WRENCH_TOKEN>`.
@@ -76,10 +79,18 @@ def create_app(settings: Settings | None = None, registry: Any = None) -> FastAP
 
             server, state.grpc_port = await start_grpc(state, settings.grpc_host, settings.grpc_port)
             log.info("gRPC on %s:%d", settings.grpc_host, state.grpc_port)
+        lean = None
+        if settings.stream_port is not None:
+            from service.api.leanws import start_lean
+
+            lean, state.stream_port = await start_lean(state, settings.stream_host, settings.stream_port)
+            log.info("lean WebSocket stream on %s:%d", settings.stream_host, state.stream_port)
         try:
             yield
         finally:
             state.batch_pool.close()
+            if lean is not None:
+                await lean.stop()
             if server is not None:
                 await server.stop(grace=1.0)
 

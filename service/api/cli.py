@@ -1,4 +1,4 @@
-"""`wrench serve`: the estimation service (HTTP + WebSocket + gRPC) in one uvicorn worker.
+"""`wrench serve`: the estimation service (HTTP + WebSocket + gRPC + the lean stream port) in one uvicorn worker.
 
 Kept light to import: `service.cli` imports this module to register the command; FastAPI, uvicorn and grpc load
 only when the command runs.
@@ -24,6 +24,9 @@ def serve(
                                       envvar="WRENCH_HOST")] = "127.0.0.1",
     port: Annotated[int, typer.Option(help="HTTP and WebSocket port", envvar="WRENCH_PORT")] = 8000,
     grpc_port: Annotated[int, typer.Option(help="gRPC port (0: no gRPC server)", envvar="WRENCH_GRPC_PORT")] = 50051,
+    stream_port: Annotated[int, typer.Option(help="lean WebSocket stream port: the same /v1/robots/{robot}/stream "
+                                                  "at a lower cost per sample (0: none; e.g. 8001)",
+                                             envvar="WRENCH_STREAM_PORT")] = 0,
     registry: Annotated[Path | None, typer.Option(help="bundle registry directory (default: WRENCH_REGISTRY, "
                                                        "else the repo's models/)")] = None,
     log_level: Annotated[str, typer.Option(help="uvicorn log level")] = "info",
@@ -36,7 +39,8 @@ def serve(
     from service.api.app import create_app
     from service.api.settings import Settings
 
-    overrides: dict[str, object] = {"grpc_port": grpc_port or None, "grpc_host": host}
+    overrides: dict[str, object] = {"grpc_port": grpc_port or None, "grpc_host": host,
+                                    "stream_port": stream_port or None, "stream_host": host}
     if registry is not None:
         overrides["registry"] = registry
     settings = Settings(**overrides)  # type: ignore[arg-type]
@@ -44,11 +48,15 @@ def serve(
     check_port_free(host, port, "--port (or WRENCH_PORT)")
     if grpc_port:
         check_port_free(host, grpc_port, "--grpc-port (or WRENCH_GRPC_PORT), or 0 for no gRPC server")
+    if stream_port:
+        check_port_free(host, stream_port, "--stream-port (or WRENCH_STREAM_PORT), or 0 for no lean stream")
     app = create_app(settings)
     scheme = "https" if tls else "http"
     base = f"{scheme}://{host}:{port}"
     typer.echo(f"wrench service on {base}\n  docs:    {base}/docs\n  metrics: {base}/metrics\n  ready:   {base}/readyz"
-               + (f"\n  gRPC:    {host}:{grpc_port}{' (TLS)' if tls else ''}" if grpc_port else ""))
+               + (f"\n  gRPC:    {host}:{grpc_port}{' (TLS)' if tls else ''}" if grpc_port else "")
+               + (f"\n  stream:  {'wss' if tls else 'ws'}://{host}:{stream_port}/v1/robots/{{robot}}/stream (lean)"
+                  if stream_port else ""))
     ws = {**UVICORN, "ws_max_size": settings.max_frame_bytes}
     uvicorn.run(app, host=host, port=port, workers=1, **ws, **tls, log_level=log_level, access_log=access_log)
 

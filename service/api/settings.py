@@ -47,9 +47,11 @@ class Settings(BaseSettings):
         default=16, ge=0, description="skipped samples a stateful model still steps through (in one batched call) "
                                       "before the newest; older skipped ones are a gap in its state")
     batch_window_us: float = Field(
-        default=0.0, ge=0, description="cross-session batching: how long a streamed sample may wait for other "
-                                       "sessions' samples of the same model (0: only those ready in the same "
-                                       "event-loop turn)")
+        default=150.0, ge=0, le=10_000,
+        description="cross-session batching of stateless models: how long the first streamed sample of a batch "
+                    "waits for other sessions' samples of the same model, µs (the batch runs earlier when every "
+                    "session has sent, or at a waiting sample's deadline); 0: only samples ready in the same "
+                    "event-loop turn")
     large_batch_samples: int = Field(
         default=4096, gt=0, description="estimate requests with more samples run in a worker thread, in chunks")
     large_body_bytes: int = Field(
@@ -65,6 +67,10 @@ class Settings(BaseSettings):
     preload: bool = Field(default=True, description="load every robot's default bundle and dry-run it at startup")
     grpc_port: int | None = Field(default=None, description="gRPC port (None: no gRPC server)")
     grpc_host: str = Field(default="127.0.0.1", description="gRPC bind address")
+    stream_port: int | None = Field(
+        default=None, description="port of the lean WebSocket stream (service.api.leanws: the same "
+                                  "/v1/robots/{robot}/stream protocol at a lower cost per sample; None: not served)")
+    stream_host: str = Field(default="127.0.0.1", description="bind address of the lean WebSocket stream")
     naive_stream: bool = Field(
         default=False, description="also serve /stream-naive (pydantic per message; benchmarks only)")
     # --- parsing caps (service.api.codec.ParseLimits): checked while or right after decoding ---------------------

@@ -48,6 +48,14 @@ def origin_allowed(scope: dict[str, Any], allowed: list[str]) -> bool:
     return bool(host) and netloc == host
 
 
+def origin_checked(state: Any, scope: dict[str, Any]) -> bool:
+    """`origin_allowed` under the service's allow-list; a refusal is counted (errors{reason="origin_refused"})."""
+    if origin_allowed(scope, state.settings.allowed_origins):
+        return True
+    state.metrics.errors.labels("origin_refused").inc()
+    return False
+
+
 def _close_reason(text: str) -> str:
     data = text.encode()[:120]
     return data.decode(errors="ignore")
@@ -56,16 +64,16 @@ def _close_reason(text: str) -> str:
 class StreamEndpoint:
     """ASGI app of one WebSocket streaming session."""
 
-    def __init__(self, state: Any):
+    def __init__(self, state: Any, transport: str = "websocket"):
         self.state = state
+        self.transport = transport  # the metrics' transport label (service.api.leanws serves "websocket-lean")
 
     async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
         state = self.state
         msg = await receive()
         if msg["type"] != "websocket.connect":
             return
-        if not origin_allowed(scope, state.settings.allowed_origins):
-            state.metrics.errors.labels("origin_refused").inc()
+        if not origin_checked(state, scope):
             await send({"type": "websocket.close", "code": 1008})  # before the accept: an HTTP 403
             return
         await send({"type": "websocket.accept"})
@@ -75,18 +83,18 @@ class StreamEndpoint:
         session = None
         try:
             # Admission counts this connection from now on: a handshake still waiting for its hello holds a place.
-            ticket = state.admit("websocket", str(client[0]) if client else "unknown")
+            ticket = state.admit(self.transport, str(client[0]) if client else "unknown")
             timeout = state.settings.hello_timeout_s
             try:
                 msg = await asyncio.wait_for(receive(), timeout)
             except TimeoutError:
-                state.metrics.admission_refused.labels("websocket", "hello_timeout").inc()
+                state.metrics.admission_refused.labels(self.transport, "hello_timeout").inc()
                 raise HelloTimeout(timeout) from None
             if msg["type"] != "websocket.receive":
                 return
             text = msg.get("text")
             hello = loads_json(text) if text is not None else loads_msgpack(msg.get("bytes") or b"")
-            session = StreamSession(state, robot, hello, "websocket")
+            session = StreamSession(state, robot, hello, self.transport)
         except WrenchError as exc:
             state.metrics.errors.labels(reason(exc)).inc()
             await send({"type": "websocket.send", "text": dumps_json(error_frame(exc)).decode()})
@@ -101,7 +109,7 @@ class StreamEndpoint:
         finally:
             if session is None and ticket is not None:
                 ticket.release()
-        gauge = state.metrics.active_sessions.labels("websocket")
+        gauge = state.metrics.active_sessions.labels(self.transport)
         gauge.inc()
         try:
             if session.deadline_s is None:

@@ -4,7 +4,8 @@ Estimators that time their own stages set `last_stage_seconds = {"dynamics": s, 
 each call; the API records those under `wrench_stage_seconds{stage=...}` beside its own parse, estimate (the whole
 estimator call), filter (tare / drift) and serialise stages.
 
-Labels are few and fixed: `robot` and `kind` (estimator kind) on the latency histograms and sample counters,
+Labels are few and fixed: `robot` and `kind` (estimator kind) on the latency histograms, sample counters and the
+cross-session batching histograms (`wrench_batch_size`, `wrench_batch_wait_seconds`),
 `stage` (parse, dynamics, network, filter, serialise, estimate) on the stage histogram, `transport` (http,
 websocket, grpc) on sessions and requests, `reason` on errors. Never a session id or a version.
 """
@@ -31,6 +32,11 @@ disable_created_metrics()  # no *_created series: half the exposition size, noth
 #: Seconds; dense below 2 ms where the streaming targets are.
 LATENCY_BUCKETS = (25e-6, 50e-6, 100e-6, 200e-6, 350e-6, 500e-6, 750e-6, 1e-3, 1.5e-3, 2e-3, 5e-3, 10e-3, 25e-3,
                    50e-3, 0.1, 0.25, 1.0, 2.5, 10.0)
+#: Samples per cross-session batch (service.api.batcher): 1 = a window that ended with no company.
+BATCH_SIZE_BUCKETS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 64)
+#: Seconds a streamed sample waited in the batching window; dense around the 100-250 µs windows.
+BATCH_WAIT_BUCKETS = (5e-6, 10e-6, 25e-6, 50e-6, 75e-6, 100e-6, 125e-6, 150e-6, 200e-6, 250e-6, 350e-6, 500e-6,
+                      1e-3, 2.5e-3, 10e-3)
 STAGES = ("parse", "dynamics", "network", "filter", "serialise", "estimate")
 CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
 
@@ -74,6 +80,14 @@ class Metrics:
         self.batch_window_seconds = Gauge(
             "wrench_batch_window_seconds", "Cross-session batching window of streamed samples (0: same "
             "event-loop turn only)", registry=r)
+        self.batch_size = Histogram(
+            "wrench_batch_size", "Cross-session batching: streamed samples estimated together when a collection "
+            "window closed (1: the window ended with no other session's sample)", ["robot", "kind"],
+            buckets=BATCH_SIZE_BUCKETS, registry=r)
+        self.batch_wait_seconds = Histogram(
+            "wrench_batch_wait_seconds", "Cross-session batching: time a streamed sample waited in the collection "
+            "window for other sessions' samples before its batch was estimated", ["robot", "kind"],
+            buckets=BATCH_WAIT_BUCKETS, registry=r)
         self.estimates = Counter("wrench_estimates_total", "Samples estimated (HTTP, gRPC unary, streams)",
                                  ["robot", "kind", "transport"], registry=r)
         self.errors = Counter("wrench_errors_total", "Refused requests and samples by reason", ["reason"], registry=r)

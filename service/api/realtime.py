@@ -7,10 +7,14 @@ seconds in a socket buffer. So a session with a deadline (the hello's `deadline_
 - a reader that takes every frame off the transport as soon as it arrives, stamps it with the server's clock
   (`t_read`) and puts it in the session's inbox (controls and bad frames too, in order);
 - a worker that takes the inbox in order and, for each sample, decides before estimating it:
-  * a newer sample is waiting and this one could not be answered by its deadline (`now + cycle > t_read +
-    deadline`, `cycle` the session's recent estimate time): the sample is **skipped**, never estimated;
+  * a newer sample is waiting and this one could not be answered by its deadline (`now + cycle + window >
+    t_read + deadline`, `cycle` the session's recent estimate time without batching waits, `window` the
+    cross-session batching window when the session's samples are batched, `service.api.batcher`): the sample is
+    **skipped**, never estimated;
   * it is the newest and already past its deadline (the loop was held up): it is **late**; a
     `{"type": "skipped", "seq", "count", "age_us"}` frame answers it and the ones skipped before it, no estimate;
+  * a sample batched with other sessions' waits at most the batching window and never past its deadline (the
+    batcher runs the batch at the earliest deadline of its samples); the answer's `wait_us` includes that wait;
   * otherwise it is estimated and answered; the answer's `skipped` counts the samples skipped since the previous
     answer, `age_us` is the time from `t_read` to the answer being handed to the transport.
 
@@ -181,7 +185,10 @@ class Realtime:
         now = time.perf_counter
         deadline = self.deadline
         t0 = now()
-        if newer and t0 + self.cycle > t_read + deadline:
+        batcher = session.batcher
+        # a cross-session batch may hold the estimate back by up to its collection window: the skip rule counts it
+        window = batcher.window_s if batcher is not None and batcher.active else 0.0
+        if newer and t0 + self.cycle + window > t_read + deadline:
             self._skip(obj)  # superseded: a newer sample waits, this one would miss its deadline
             return
         seq = obj.get("seq")
@@ -219,10 +226,11 @@ class Realtime:
         if self.stateful:
             answer["state_gap"] = self.skipped - folded
         self.skipped = 0
-        answer["wait_us"] = (t0 - t_read) * 1e6
+        waited = session.batch_wait_s  # in the batching window (0 when the sample was estimated alone)
+        answer["wait_us"] = (t0 - t_read + waited) * 1e6
         self.n_answers += 1
         self.outbox.append((answer, t_read))
-        cycle = now() - t0
+        cycle = now() - t0 - waited  # the estimate's own time; the window is added by the skip rule
         self.cycle += CYCLE_WEIGHT * (cycle - self.cycle) if self.n_answers > 1 else cycle
         self.long_cycle = cycle > deadline / 4
 

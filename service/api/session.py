@@ -246,6 +246,7 @@ class StreamSession:
         self._refresh_fields()
         # Stateless estimators: samples of concurrent sessions on this bundle may be estimated together.
         self.batcher = None if self.estimator.stateful else state.acquire_batcher(self.bundle)
+        self.batch_wait_s = 0.0  # how long the last sample waited in the batching window
 
     def _derivation(self, derive: Any, channels: list[str]) -> tuple[tuple[str, ...], Any]:
         """The channels derived from q in this session (`"derive": true` or ["qd", "qdd"]) and their filter."""
@@ -276,7 +277,8 @@ class StreamSession:
             "framing": self.framing, "stateful": bool(self.estimator.stateful),
             "payload": self._payload_dict(), "drift_time_constant_s": self.drift_tc,
             "queue_size": s.queue_size, "slow_consumer": s.slow_consumer, "joint_limit_policy": self.policy,
-            "deadline_s": self.deadline_s, "batch_window_us": s.batch_window_us,
+            "deadline_s": self.deadline_s,
+            "batch_window_us": 0.0 if self.batcher is None else self.batcher.window_s * 1e6,
         } | self._contact_info() | self._derived_info()
 
     def _derived_info(self) -> dict[str, Any]:
@@ -375,9 +377,13 @@ class StreamSession:
         t1 = time.perf_counter()
         batcher = self.batcher
         if batcher is not None and batcher.active:
-            est, row = await batcher.submit(prepared[0])
+            # the collection window never delays the estimate past the sample's deadline
+            deadline = self.deadline_s
+            est, row, self.batch_wait_s = await batcher.submit(
+                prepared[0], None if deadline is None else t_recv + deadline)
         else:
             est, row = self.est_session.step(prepared[0]), 0
+            self.batch_wait_s = 0.0
         return self.finish(prepared, est, row, t_recv, t1, time.perf_counter())
 
     def check(self, msg: Any) -> WrenchError | None:

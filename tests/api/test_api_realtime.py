@@ -356,11 +356,12 @@ def test_batch_window_collects_samples_of_later_loop_turns(registry, window_s, b
 
     async def run():
         b = Batcher(bundle, window_s)
+        b.sessions = 2  # the second session's sample completes the batch (with a window still open)
         first = b.submit(one)
         for _ in range(3):  # later event-loop turns, well inside the window
             await asyncio.sleep(0)
         second = b.submit(one)
-        (est1, row1), (est2, row2) = await asyncio.gather(first, second)
+        (est1, row1, _), (est2, row2, _) = await asyncio.gather(first, second)
         return b, est1 is est2, (row1, row2)
 
     b, shared, rows = asyncio.run(run())

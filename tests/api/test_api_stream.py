@@ -263,13 +263,13 @@ def test_batcher_batches_concurrent_samples_with_identical_numbers(registry, iiw
 
     async def run():
         batcher = Batcher(b)
-        batcher.sessions = 2
+        batcher.sessions = len(inputs)  # one sample from each session: the last one completes the batch
         assert batcher.active
         return batcher, await asyncio.gather(*[batcher.submit(x) for x in inputs])
 
     batcher, results = asyncio.run(run())
     assert batcher.batches == 1 and batcher.batched_samples == 6
-    for x, (est, row) in zip(inputs, results, strict=True):
+    for x, (est, row, _) in zip(inputs, results, strict=True):
         single = b.estimator.estimate(x)
         assert np.array_equal(est.wrench[row], single.wrench[0])
         assert np.array_equal(est.sigma[row], single.sigma[0])

@@ -1,5 +1,6 @@
-"""A live server (uvicorn + gRPC on loopback) and one helper per transport that sends one sample and returns
-(reason, detail) of the error it got, or ("answer", wrench) for a success: the hardening tests compare them."""
+"""A live server (uvicorn + gRPC + the lean WebSocket port on loopback) and one helper per transport that sends
+one sample and returns (reason, detail) of the error it got, or ("answer", wrench) for a success: the hardening
+tests compare them."""
 
 from __future__ import annotations
 
@@ -33,13 +34,14 @@ def start_live(template: Path, tmp: Path, **overrides: Any) -> SimpleNamespace:
     root = tmp / "models"
     shutil.copytree(template, root)
     registry = Registry(root, TOKEN)
-    settings = Settings(registry=root, token=TOKEN, grpc_port=0, **overrides)
+    settings = Settings(registry=root, token=TOKEN, grpc_port=0, stream_port=0, **overrides)
     app = create_app(settings, registry)
     server, thread, port = serve_in_thread(app, deadline_s=WAIT_S)
     channel = grpc.insecure_channel(f"127.0.0.1:{app.state.wrench.grpc_port}")
-    return SimpleNamespace(url=f"http://127.0.0.1:{port}", ws=f"ws://127.0.0.1:{port}", app=app, server=server,
-                           thread=thread, channel=channel, stub=pb_grpc.WrenchStub(channel), registry=registry,
-                           root=root, grpc_port=app.state.wrench.grpc_port)
+    lean = f"ws://127.0.0.1:{app.state.wrench.stream_port}"  # service.api.leanws: the same stream, own port
+    return SimpleNamespace(url=f"http://127.0.0.1:{port}", ws=f"ws://127.0.0.1:{port}", lean=lean, app=app,
+                           server=server, thread=thread, channel=channel, stub=pb_grpc.WrenchStub(channel),
+                           registry=registry, root=root, grpc_port=app.state.wrench.grpc_port)
 
 
 def stop_live(live: SimpleNamespace) -> None:
@@ -72,13 +74,13 @@ def http_error(live: SimpleNamespace, sample: dict[str, Any], binary: bool = Fal
     return body["error"], body["detail"]
 
 
-def ws_error(live: SimpleNamespace, sample: dict[str, Any]) -> tuple[str, Any]:
+def ws_error(live: SimpleNamespace, sample: dict[str, Any], base: str | None = None) -> tuple[str, Any]:
     """Send the sample in a session whose hello declares its channels; after an error frame the same session
-    must still answer a good sample."""
+    must still answer a good sample. `base`: another WebSocket server (live.lean), default the HTTP port's."""
     from websockets.sync.client import connect
 
     channels = [c for c in sample if c not in ("t", "seq")]
-    with connect(f"{live.ws}/v1/robots/iiwa7/stream") as ws:
+    with connect(f"{base or live.ws}/v1/robots/iiwa7/stream") as ws:
         ws.send(json.dumps({"type": "hello", "rate_hz": 100, "deadline_s": 0, "channels": channels}))
         info = json.loads(ws.recv(timeout=WAIT_S))
         assert info["type"] == "session", info

@@ -1,6 +1,7 @@
-"""One table of bad samples through every transport: HTTP JSON, HTTP MessagePack, WebSocket, gRPC stream and gRPC
-unary answer each with the same reason and the same message (protobuf cannot carry some of them: booleans,
-strings, nulls, big integers, which are then checked on the other transports only)."""
+"""One table of bad samples through every transport: HTTP JSON, HTTP MessagePack, WebSocket (the HTTP port's and
+the lean port's), gRPC stream and gRPC unary answer each with the same reason and the same message (protobuf
+cannot carry some of them: booleans, strings, nulls, big integers, which are then checked on the other transports
+only)."""
 
 from __future__ import annotations
 
@@ -75,7 +76,8 @@ def live(template_registry, tmp_path_factory):
 
 @pytest.mark.parametrize(("name", "sample", "reason", "detail"), TABLE, ids=IDS)
 def test_every_transport_refuses_alike(live, name, sample, reason, detail):
-    results = {"http-json": http_error(live, sample), "websocket": ws_error(live, sample)}
+    results = {"http-json": http_error(live, sample), "websocket": ws_error(live, sample),
+               "websocket-lean": ws_error(live, sample, live.lean)}
     if all(type(v) is not int or -(2 ** 63) <= v < 2 ** 64 for v in _flat(sample)):  # what msgpack can carry
         results["http-msgpack"] = http_error(live, sample, binary=True)
     if grpc_expressible(sample):
@@ -98,7 +100,7 @@ def test_good_sample_answers_alike(live):
     """The control row: a good sample gets the same finite wrench on every transport."""
     sample = {"q": Q, "tau": TAU}
     answers = [http_error(live, sample), http_error(live, sample, binary=True), ws_error(live, sample),
-               grpc_stream_error(live, sample), grpc_unary_error(live, sample)]
+               ws_error(live, sample, live.lean), grpc_stream_error(live, sample), grpc_unary_error(live, sample)]
     assert all(kind == "answer" for kind, _ in answers)
     first = answers[0][1]
     assert all(math.isfinite(v) for v in first)

@@ -43,8 +43,6 @@ from service.api.codec import (
     FLAG_JOINT_LIMIT,
     FLAG_STALE_MODEL,
     channel_spec,
-    contact_flags,
-    contact_sample,
     finite_list,
     flag_names,
     out_of_range_channels,
@@ -53,7 +51,7 @@ from service.api.codec import (
 from service.api.errors import InvalidField, ProtocolError
 from service.api.validate import Bound, check_estimate_row, check_list_types, check_number
 from service.errors import WrenchError, short
-from service.estimators.base import FLAG_WARMING_UP, JointInputs
+from service.estimators.base import FLAG_NEAR_SINGULAR, FLAG_WARMING_UP, JointInputs
 from service.physics.core import STANDARD_GRAVITY
 
 SAMPLE_CHANNELS = frozenset({"q", "qd", "qdd", "tau", "cur", "g", "load_mass", "load_com", "fap", "ft",
@@ -544,8 +542,10 @@ class StreamSession:
             self.stale = self.state.active_version(self.robot_id) != self.version
         if self.stale:
             flags |= FLAG_STALE_MODEL
-        est_flags = est.flags[row:row + 1]
-        flags |= int(contact_flags(est_flags, contact)[0]) if contact is not None else int(est_flags[0])
+        est_flags = int(est.flags[row])
+        if contact is not None:  # codec.contact_flags for one row: near_singular decided by the contact model
+            est_flags = (est_flags & ~FLAG_NEAR_SINGULAR) | (FLAG_NEAR_SINGULAR if contact.near_singular[0] else 0)
+        flags |= est_flags
         self.last_flags = flags
         s = est.singular_values
         cond = None
@@ -561,15 +561,14 @@ class StreamSession:
             "dropped": self.dropped, "latency_us": (t3 - t_recv) * 1e6,
         }
         if contact is not None:
-            extra = contact_sample(contact, 0)
-            extra[self.contact_spec.field_name] = wrench  # type: ignore[union-attr]
-            if "wrench" in extra:
-                extra["wrench"] = wrench
-            else:
+            # codec.contact_sample with this answer's (tared) components under the contact field's name
+            spec = contact.spec
+            if spec.model != "wrench":
                 del answer["wrench"]
+            answer[spec.field_name] = wrench
+            answer["observability"] = contact.observability(0)
             if contact.sigma is None:
                 answer["sigma"] = None
-            answer.update(extra)
         if est.dynamics_ignored is not None:
             answer["dynamics_ignored_nm"] = float(est.dynamics_ignored[row])
         if est.out_of_range is not None:

@@ -291,6 +291,8 @@ def check_estimate(est: Any, contact: Any = None, single: bool = False) -> None:
     (and noise gains) may be NaN only where `observable` is false, and the answer's sigma only where a sample is
     not fully observable.
     """
+    if single and _finite_sum(est, contact):  # the usual answer: every number finite, one cheap test
+        return
     if contact is None:
         checks: list[tuple[str, Any, Any]] = [("wrench", est.wrench, None)]
     else:
@@ -312,15 +314,31 @@ def check_estimate(est: Any, contact: Any = None, single: bool = False) -> None:
             raise NonFiniteResult(name, None if single else i)
 
 
+def _finite_sum(est: Any, contact: Any) -> bool:
+    """Whether every number `check_estimate` looks at is finite, by one sum of squares per array.
+
+    NaN or Inf anywhere (an unobservable component's legitimate NaN too) or an overflow of the squares gives a
+    non-finite sum: False, and the element-wise checks decide.
+    """
+    if contact is None:
+        arrays = (est.wrench, est.sigma, est.tau_ext)
+    else:
+        arrays = (contact.values, contact.noise_gain, contact.sigma, est.tau_ext)
+    total = 0.0
+    for arr in arrays:
+        if arr is not None:
+            if type(arr) is not np.ndarray or arr.dtype != np.float64:
+                return False
+            total += float(np.vdot(arr, arr))
+    return math.isfinite(total)
+
+
 def check_estimate_row(est: Any, row: int, contact: Any = None) -> None:
     """check_estimate for row `row` of a (possibly cross-session batched) estimate: one streamed sample.
 
     `contact` is that sample's own one-row contact answer.
     """
-    if contact is not None:
-        check_estimate(est if est.n_samples == 1 else _Row(est, row), contact, single=True)
-        return
-    check_estimate(_Row(est, row), None, single=True)
+    check_estimate(est if est.n_samples == 1 else _Row(est, row), contact, single=True)
 
 
 class _Row:

@@ -172,6 +172,9 @@ class WrenchEstimate:
     dynamics_ignored: np.ndarray | None = None
     out_of_range: np.ndarray | None = None
     input_channels: tuple[str, ...] = ()
+    #: One sample's flange Jacobian SVD (`contact.FlangeSVD`), kept by the single-sample fast paths so the contact
+    #: stage reuses it instead of a second Jacobian and SVD; None otherwise (never part of an answer).
+    flange_svd: Any = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.flags.shape[0] != self.wrench.shape[0]:
@@ -185,7 +188,7 @@ class WrenchEstimate:
     def unchecked(wrench: np.ndarray, frame: str, sigma: np.ndarray | None, flags: np.ndarray,
                   singular_values: np.ndarray | None, weak_directions: np.ndarray | None,
                   tau_ext: np.ndarray | None, out_of_range: np.ndarray | None = None,
-                  input_channels: tuple[str, ...] = ()) -> WrenchEstimate:
+                  input_channels: tuple[str, ...] = (), flange_svd: Any = None) -> WrenchEstimate:
         """The estimate, built without the frozen dataclass's per-field __init__ (the per-sample hot path).
 
         The caller guarantees what `__post_init__` would fix: flags is an int64 [N] array, N = wrench rows.
@@ -193,7 +196,7 @@ class WrenchEstimate:
         est = object.__new__(WrenchEstimate)
         est.__dict__.update(wrench=wrench, frame=frame, sigma=sigma, flags=flags, singular_values=singular_values,
                             weak_directions=weak_directions, tau_ext=tau_ext, dynamics_ignored=None,
-                            out_of_range=out_of_range, input_channels=input_channels)
+                            out_of_range=out_of_range, input_channels=input_channels, flange_svd=flange_svd)
         return est
 
     def flag_names(self, i: int) -> list[str]:

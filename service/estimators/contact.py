@@ -68,6 +68,54 @@ class ContactModelError(WrenchError):
         super().__init__(f"contact {what}: {problem}")
 
 
+class FlangeSVD:
+    """One sample's flange Jacobian in flange axes with its moment rows scaled by L, and that matrix's SVD.
+
+    A = (D J)^T [n, 6], D = diag(1, 1, 1, L, L, L) (L = `length_m`, m): every column of A is a lever arm (m).
+    A = P diag(s) Q^T (P [n, n], s [k] descending, Qt = Q^T [6, 6], k = min(n, 6)). The single-sample estimators
+    compute it once per sample, in the same LAPACK call as their own SVD of J (`with_scaled`): their near-singular
+    test reads s, and the contact stage of a wrench at the flange in flange axes (the estimators' native output)
+    solves with it instead of a second Jacobian and SVD.
+    """
+
+    __slots__ = ("length_m", "P", "s", "Qt", "s_list")
+
+    def __init__(self, length_m: float, U: np.ndarray, s: np.ndarray, Vt: np.ndarray):
+        """From the SVD D J = U diag(s) V^T [6, n] (so A = V diag(s) U^T: P = V, Q = U)."""
+        self.length_m = length_m
+        self.P, self.s, self.Qt = Vt.T, s, U.T
+        self.s_list: list[float] = s.tolist()
+
+    @staticmethod
+    def with_scaled(J: np.ndarray, length_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, FlangeSVD]:
+        """(U [1, 6, 6], s [1, k], V^T [1, n, n]) of J [1, 6, n] and the FlangeSVD of D J, from one LAPACK call.
+
+        The first three are what `linalg.svd_full(J)` returns (the same gufunc on the same matrix: the same
+        numbers); the second matrix of the stack is D J.
+        """
+        JJ = np.empty((2, *J.shape[1:]))
+        JJ[0] = JJ[1] = J[0]
+        JJ[1, 3:] *= length_m
+        U, s, Vt = svd_full(JJ)
+        return U[:1], s[:1], Vt[:1], FlangeSVD(length_m, U[1], s[1], Vt[1])
+
+    def rank(self) -> int:
+        """How many directions the joints see: s_i above the rank tolerance (the rule of `near_singular`)."""
+        sl = self.s_list
+        tol = max(RANK_TOLERANCE * sl[0], 1e-12) if sl else 0.0
+        return sum(1 for v in sl if v > tol)
+
+    def near_singular(self, max_noise_gain: float, full_rank: int) -> bool:
+        """`jacobian.near_singular` of this sample, on these singular values.
+
+        True when a seen direction's noise gain 1 / s_i exceeds max_noise_gain (N per N·m), or the joints see
+        fewer directions than `full_rank`.
+        """
+        rank = self.rank()
+        weak_m = 1.0 / max_noise_gain
+        return rank < full_rank or any(v < weak_m for v in self.s_list[:rank])
+
+
 @dataclass(frozen=True)
 class ContactSpec:
     """Which contact the external joint torque is explained by, and in which axes the answer is given.
@@ -242,6 +290,12 @@ class ContactSolver:
             self.components = WRENCH_COMPONENTS
         else:
             self.components = FORCE_COMPONENTS
+        #: The estimate frame whose own output this spec asks for (a wrench at its origin in its axes), else None.
+        self.native_frame = (spec.point if spec.model == "wrench" and spec.point == spec.axes
+                             and spec.offset_m == (0.0, 0.0, 0.0) else None)
+        m = len(self.components)
+        self._all_observable = np.ones((1, m), dtype=bool)
+        self._all_observable.flags.writeable = False
 
     @property
     def data(self) -> pin.Data:
@@ -349,39 +403,87 @@ class ContactSolver:
         if m == 6:
             Jc[3:] = (Rt @ J[3:]) * self.length_m
         P, s, Qt = svd_full(Jc.T[None].copy())  # A = J_c^T = P diag(s) Q^T
-        P, s, Q = P[0], s[0], Qt[0].T
-        k = s.shape[0]
-        seen = s > max(RANK_TOLERANCE * float(s[0]), 1e-12)
-        rank = int(seen.sum())
-        gain = np.zeros(k)
-        gain[:rank] = 1.0 / s[:rank]
-        weak = seen & (s < self.weak_m)
-        if self.damping2 > 0 and weak.any():
-            gain[weak] = s[weak] / (s[weak] ** 2 + self.damping2)
-        x = Q[:, :k] @ (gain * (P[:, :k].T @ tau_ext))
-        noise = np.sqrt((Q[:, :k] ** 2) @ gain**2)
+        return self._from_svd(P[0], s[0], Qt[0], s[0].tolist(), tau_ext, True)
+
+    def _from_svd(self, P: np.ndarray, s: np.ndarray, Qt: np.ndarray, sl: list[float], tau_ext: np.ndarray,
+                  values: bool) -> ContactAnswer:
+        """The one-sample answer from the SVD of the scaled A = J_c^T = P diag(s) Q^T (s also as a list, `sl`).
+
+        values=False leaves the components out when every one is observable (the caller passes an estimate's own
+        numbers through); they are still computed where some component is not.
+        """
+        m = len(self.components)
+        k = len(sl)
+        L = self.length_m
+        tol = max(RANK_TOLERANCE * sl[0], 1e-12) if k else 0.0
+        rank = sum(1 for v in sl if v > tol)  # s descending: the seen directions come first
+        gains = [1.0 / v for v in sl[:rank]] + [0.0] * (k - rank)
+        weak_m = self.weak_m
+        weak = [i for i in range(rank) if sl[i] < weak_m]
+        if self.damping2 > 0 and weak:
+            for i in weak:
+                v = sl[i]
+                gains[i] = v / (v * v + self.damping2)
+        gain = np.array(gains)
+        Q = Qt.T
+        Qk = Q if k == m else Q[:, :k]
+        noise = np.sqrt((Qk**2) @ gain**2)
+        if rank >= m:
+            observable = self._all_observable[0]
+            full = True
+        else:
+            observable = (Q[:, rank:] ** 2).sum(axis=1) < _OBSERVABLE_TOLERANCE
+            full = bool(observable.all())
+        x = None
+        if values or not full:
+            x = Qk @ (gain * (P[:, :k].T @ tau_ext))
+            if m == 6:
+                x[3:] *= L
         if m == 6:
-            x[3:] *= self.length_m
-            noise[3:] *= self.length_m
-        observable = (Q[:, rank:] ** 2).sum(axis=1) < _OBSERVABLE_TOLERANCE
-        if not observable.all():
+            noise[3:] *= L
+        if not full:
+            assert x is not None
             x[~observable] = np.nan
             noise[~observable] = np.nan
         last = max(rank - 1, 0)
-        weakest_gain = 1.0 / float(s[last]) if rank > 0 else math.inf
-        singular = bool(weak.any()) or rank < self.generic_rank
-        return ContactAnswer(self.spec, self.components, x[None], observable[None], np.array([rank]), noise[None],
-                             Q[:, last][None], np.array([weakest_gain]), np.array([singular]), self.length_m)
+        weakest_gain = 1.0 / sl[last] if rank > 0 else math.inf
+        singular = bool(weak) or rank < self.generic_rank
+        return _contact_answer(self.spec, self.components, None if x is None else x[None],
+                               self._all_observable if full else observable[None], np.array([rank]), noise[None],
+                               Q[:, last][None], np.array([weakest_gain]), np.array([singular]), L, None)
+
+    def _native_one(self, est: Any, fsvd: FlangeSVD) -> ContactAnswer | None:
+        """`answer` for one sample of an estimate in this spec's own frame, from the estimate's `FlangeSVD`.
+
+        The same formula as `_solve_one` on the estimator's Jacobian J (LOCAL flange axes: the same matrix as the
+        contact point's world-aligned Jacobian turned into flange axes, up to rounding) and its one SVD.
+        None when the SVD was taken with another length L (the caller solves afresh).
+        """
+        if fsvd.length_m != self.length_m:
+            return None
+        out = self._from_svd(fsvd.P, fsvd.s, fsvd.Qt, fsvd.s_list, est.tau_ext[0], False)
+        if out.values is None:  # every component observable: the estimate's own numbers
+            out.__dict__.update(values=np.asarray(est.wrench, dtype=float), sigma=est.sigma)
+            return out
+        # not fully observable (rank < 6): the solve's components, null where unobservable, and no sigma
+        out.__dict__.update(sigma=None if est.sigma is None else np.full(est.sigma.shape, np.nan))
+        return out
 
     def answer(self, est: Any, q: np.ndarray) -> ContactAnswer:
         """The contact answer of an estimate: from its tau_ext, or from its wrench through its own frame's J^T.
 
         When the spec is the estimate's own output (a wrench at its frame, in its axes) and the joints see all
-        six components, the estimate's numbers (and calibrated sigma) are passed through unchanged.
+        six components, the estimate's numbers (and calibrated sigma) are passed through unchanged. A one-sample
+        estimate that carries its `FlangeSVD` (the single-sample estimators' fast path) is answered from it.
         """
         tau_ext = getattr(est, "tau_ext", None)
-        native = (self.spec.model == "wrench" and self.spec.point == est.frame and self.spec.axes == est.frame
-                  and self.spec.offset_m == (0.0, 0.0, 0.0))
+        native = self.native_frame is not None and self.native_frame == est.frame
+        if native and tau_ext is not None and est.frame == "flange":
+            fsvd = getattr(est, "flange_svd", None)
+            if fsvd is not None:
+                fast = self._native_one(est, fsvd)
+                if fast is not None:
+                    return fast
         if tau_ext is None:
             if est.frame not in ("flange", "tool"):
                 raise ContactModelError("model", f"an estimate in frame {est.frame!r} has no joint-torque form")
@@ -401,6 +503,17 @@ class ContactSolver:
         sigma = None if est.sigma is None else np.where(full[:, None], est.sigma, np.nan)
         return ContactAnswer(out.spec, out.components, values, out.observable, out.rank, out.noise_gain,
                              out.weakest, out.weakest_gain, out.near_singular, out.length_m, sigma)
+
+
+def _contact_answer(spec: ContactSpec, components: tuple[str, ...], values: Any, observable: np.ndarray,
+                    rank: np.ndarray, noise_gain: np.ndarray, weakest: np.ndarray, weakest_gain: np.ndarray,
+                    near_singular: np.ndarray, length_m: float, sigma: np.ndarray | None) -> ContactAnswer:
+    """A ContactAnswer built without the frozen dataclass's per-field __init__ (the per-sample hot path)."""
+    out = object.__new__(ContactAnswer)
+    out.__dict__.update(spec=spec, components=components, values=values, observable=observable, rank=rank,
+                        noise_gain=noise_gain, weakest=weakest, weakest_gain=weakest_gain,
+                        near_singular=near_singular, length_m=length_m, sigma=sigma, reasons=())
+    return out
 
 
 def _local_jacobian(model: pin.Model, data: pin.Data, q: np.ndarray, frame: str) -> np.ndarray:

@@ -15,7 +15,13 @@ from typing import Any
 import numpy as np
 
 from service.estimators.base import FLAG_NEAR_SINGULAR, Estimator, JointInputs, WrenchEstimate
-from service.estimators.contact import DEFAULT_MAX_NOISE_GAIN, RANK_TOLERANCE, characteristic_length, flange_rank
+from service.estimators.contact import (
+    DEFAULT_MAX_NOISE_GAIN,
+    RANK_TOLERANCE,
+    FlangeSVD,
+    characteristic_length,
+    flange_rank,
+)
 from service.estimators.gravity import GravityModel, NominalGravity, payload_wrench
 from service.estimators.linalg import svd_full
 from service.estimators.uncertainty import ConformalIntervals
@@ -86,22 +92,51 @@ class JacobianSolver:
     def solve(self, J: np.ndarray, tau_ext: np.ndarray,
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         """(F [N, 6] N and N·m at the flange in flange axes, s [N, 6], U [N, 6, 6], flags [N] int64, sigma or None)."""
-        U, s, Vt = svd_full(J)
+        return self.solve_one(J, tau_ext)[:5] if J.shape[0] == 1 else self._solve(J, tau_ext, self._flags(J))
+
+    def solve_one(self, J: np.ndarray, tau_ext: np.ndarray,
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, FlangeSVD]:
+        """`solve` of one sample (J [1, 6, n]), plus the scaled Jacobian's SVD its near-singular test read.
+
+        The test is `near_singular`'s rule on that SVD's singular values (those of the same scaled matrix, taken
+        with its U and V, which the contact stage then reuses); F, s, U and sigma are `solve`'s own operations.
+        """
+        U, s, Vt, fsvd = FlangeSVD.with_scaled(J, self.length_m)
+        flags = self._one_flags(fsvd)
+        return (*self._solve(J, tau_ext, flags, (U, s, Vt)), fsvd)
+
+    def _solve(self, J: np.ndarray, tau_ext: np.ndarray, flags: np.ndarray, svd: Any = None,
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        U, s, Vt = svd_full(J) if svd is None else svd
         k = self.k
         s = self._padded(s)
         proj = np.einsum("nij,nj->ni", Vt[:, :k, :], tau_ext)  # V^T tau_ext, first k components
-        flags = self._flags(J)
         gain = self._gain(s[:, :k], flags)
         F = np.einsum("nij,nj->ni", U if k == 6 else U[:, :, :k], gain * proj)
         return F, s, U, flags, self._sigma(U, gain)
 
     def observe(self, J: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         """The observability report alone: (s [N, 6], U [N, 6, 6], flags [N] int64, sigma or None)."""
-        U, s, _Vt = svd_full(J)
+        return self.observe_one(J)[:4] if J.shape[0] == 1 else self._observe(J, self._flags(J))
+
+    def observe_one(self, J: np.ndarray,
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, FlangeSVD]:
+        """`observe` of one sample (J [1, 6, n]), plus the scaled Jacobian's SVD (see `solve_one`)."""
+        U, s, Vt, fsvd = FlangeSVD.with_scaled(J, self.length_m)
+        flags = self._one_flags(fsvd)
+        return (*self._observe(J, flags, (U, s, Vt)), fsvd)
+
+    def _observe(self, J: np.ndarray, flags: np.ndarray, svd: Any = None,
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        U, s, _Vt = svd_full(J) if svd is None else svd
         s = self._padded(s)
-        flags = self._flags(J)
         gain = self._gain(s[:, :self.k], flags) if self.intervals is not None else None
         return s, U, flags, self._sigma(U, gain)
+
+    def _one_flags(self, fsvd: FlangeSVD) -> np.ndarray:
+        """One sample's flags [1] (FLAG_NEAR_SINGULAR or 0) from its scaled Jacobian's singular values."""
+        weak = fsvd.near_singular(self.max_noise_gain, self.full_rank)
+        return np.array([FLAG_NEAR_SINGULAR if weak else 0], dtype=np.int64)
 
     def _gain(self, sk: np.ndarray, flags: np.ndarray) -> np.ndarray:
         """s / (s² + lambda²) on near-singular rows (flags), 1 / s elsewhere; 0 where s = 0."""
@@ -219,6 +254,9 @@ class JacobianEstimator(Estimator):
 
     def _answer(self, tau_delta: np.ndarray, J: np.ndarray) -> WrenchEstimate:
         tau_ext = -tau_delta
+        if J.shape[0] == 1:
+            F, s, U, flags, sigma, fsvd = self.solver.solve_one(J, tau_ext)
+            return WrenchEstimate.unchecked(F, "flange", sigma, flags, s, U, tau_ext, flange_svd=fsvd)
         F, s, U, flags, sigma = self.solver.solve(J, tau_ext)
         return WrenchEstimate.unchecked(F, "flange", sigma, flags, s, U, tau_ext)
 

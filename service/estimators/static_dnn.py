@@ -300,15 +300,19 @@ class StaticDNNEstimator(Estimator):
 
     def _answer(self, X: np.ndarray, tau_delta: np.ndarray, J: np.ndarray) -> WrenchEstimate:
         wrench = self.network(X)
-        s, U, flags, sigma = self.solver.observe(J)
+        if J.shape[0] == 1:
+            s, U, flags, sigma, fsvd = self.solver.observe_one(J)
+        else:
+            (s, U, flags, sigma), fsvd = self.solver.observe(J), None
         env = self.envelope
         if env is None:
-            return WrenchEstimate.unchecked(wrench, "flange", sigma, flags, s, U, -tau_delta)
+            return WrenchEstimate.unchecked(wrench, "flange", sigma, flags, s, U, -tau_delta, flange_svd=fsvd)
         mask, distance = env.check(X[:, self._range_cols])
         if distance is not None:  # some sample left the envelope: flag it, widen its intervals
             flags |= mask.any(axis=1).astype(np.int64) * FLAG_OUT_OF_RANGE
             sigma = widen_sigma(sigma, distance)
-        return WrenchEstimate.unchecked(wrench, "flange", sigma, flags, s, U, -tau_delta, mask, env.channels)
+        return WrenchEstimate.unchecked(wrench, "flange", sigma, flags, s, U, -tau_delta, mask, env.channels,
+                                        flange_svd=fsvd)
 
     def _estimate(self, inputs: JointInputs) -> WrenchEstimate:
         """One sample: the fast path (validated arrays taken as they are, see `jacobian.single_sample`).

@@ -26,6 +26,9 @@ Protocol (one JSON or MessagePack object per frame):
   through), `age_us` is the answer's age and `wait_us` how long its sample waited for the estimate to start; a
   newest sample already past its deadline gets `{"type": "skipped", "seq", "count", "age_us"}`. Without a
   deadline every sample is answered in order (the lossless protocol of the bounded OutQueue).
+- Cross-session batching (`service.api.batcher`): samples of concurrent sessions on one stateless model are
+  estimated together, each waiting at most the hello answer's `batch_window_us` (0 for a stateful model: never
+  batched) and never past its deadline; the numbers are those of the sample estimated alone.
 Tare and drift act on the wrench (the estimator's output), so they work the same for every estimator kind.
 """
 

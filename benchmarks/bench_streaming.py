@@ -1,7 +1,7 @@
 """Streaming at 1 kHz: the service beside a naive FastAPI handler and a picows echo, driven by the compiled
 load generator (clients/loadgen/wsload, `make loadgen`), 1 and 8 sessions, the robot's default model and PFEM.
 
-    .venv/bin/python benchmarks/bench_streaming.py [--seconds 5] [--rounds 2] [--picows-path DIR]
+    .venv/bin/python benchmarks/bench_streaming.py [--seconds 5] [--rounds 2] [--picows-path DIR] [--batching]
 
 One service process (`python -m service.api`, WRENCH_NAIVE_STREAM=1 for the naive route) and, when picows
 imports (from --picows-path or the interpreter's own packages), one picows echo process (benchmarks/
@@ -82,14 +82,117 @@ def run(port: int, path: str, sessions: int, seconds: float, pid: int, deadline:
     return r
 
 
+def metric_sums(port: int, name: str) -> dict[str, float]:
+    """`name`_sum and `name`_count of every label set, from the service's /metrics (by the line's labels)."""
+    out: dict[str, float] = {}
+    for line in httpx.get(f"http://127.0.0.1:{port}/metrics", timeout=10).text.splitlines():
+        if line.startswith((f"{name}_sum", f"{name}_count")):
+            key, value = line.rsplit(" ", 1)
+            out[key] = float(value)
+    return out
+
+
+def batching(args: argparse.Namespace) -> int:
+    """Cross-session batching window 0 against the default: 8 sessions x 1 kHz, in phase and staggered.
+
+    Two service processes, identical but for WRENCH_BATCH_WINDOW_US. "in phase": one wsload with 8 sessions
+    (all 8 samples of a tick sent back to back); "staggered": 8 wsload processes of 1 session each, their timers
+    started one after the other (independent phases, like separate controllers). Staggered rows' RTT is the
+    median of the 8 p50s / the largest of the 8 p99s and maxima.
+    """
+    from service.api.settings import Settings
+
+    default_us = Settings().batch_window_us
+    servers: dict[float, tuple[subprocess.Popen[bytes], int]] = {}
+    rows: list[dict[str, object]] = []
+    try:
+        for window_us in (0.0, default_us):
+            port = free_port()
+            env = dict(os.environ, WRENCH_GRPC_PORT="0", WRENCH_BATCH_WINDOW_US=f"{window_us:g}")
+            proc = subprocess.Popen([sys.executable, "-m", "service.api", "--port", str(port), "--log-level",
+                                     "warning"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL)
+            servers[window_us] = (proc, port)
+        for proc, port in servers.values():
+            wait_ready(f"http://127.0.0.1:{port}/readyz", proc)
+        for rnd in range(args.rounds):
+            for version in ("pfem-1", "static-dnn-2", "static-dnn-1"):
+                for mode in ("in phase", "staggered"):
+                    for window_us, (proc, port) in servers.items():
+                        before = metric_sums(port, "wrench_batch_size") | metric_sums(port, "wrench_batch_wait_seconds")
+                        if mode == "in phase":
+                            r = run(port, "/v1/robots/iiwa7/stream", 8, args.seconds, proc.pid, -1.0, version)
+                        else:
+                            r = run_staggered(port, 8, args.seconds, proc.pid, version)
+                        time.sleep(0.5)  # the sessions' close records the batcher's last counts
+                        after = metric_sums(port, "wrench_batch_size") | metric_sums(port, "wrench_batch_wait_seconds")
+                        delta = {k: after[k] - before.get(k, 0.0) for k in after}
+                        size_n = sum(v for k, v in delta.items() if k.startswith("wrench_batch_size_count"))
+                        size_s = sum(v for k, v in delta.items() if k.startswith("wrench_batch_size_sum"))
+                        wait_n = sum(v for k, v in delta.items() if k.startswith("wrench_batch_wait_seconds_count"))
+                        wait_s = sum(v for k, v in delta.items() if k.startswith("wrench_batch_wait_seconds_sum"))
+                        r.update(engine=f"service, window {window_us:g} µs", model=version, mode=mode, round=rnd,
+                                 window_us=window_us, mean_batch=size_s / size_n if size_n else None,
+                                 mean_wait_us=wait_s / wait_n * 1e6 if wait_n else None,
+                                 loadavg_1m=os.getloadavg()[0])
+                        rows.append(r)
+                        print(json.dumps(r), flush=True)
+    finally:
+        for proc, _ in servers.values():
+            proc.terminate()
+        for proc, _ in servers.values():
+            proc.wait(30)
+    out = ROOT / "runs" / "bench_streaming_batching.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"rows": rows}, indent=1))
+    print("\n| window µs | model | clients | sent | answers | skipped | RTT p50 / p99 / max µs | age p99 µs "
+          "| server CPU µs/sample | mean batch, wait µs | generator late p99 µs | load |")
+    print("|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for r in rows:
+        cpu = r["server_cpu_us_per_sample"]
+        mb, mw = r["mean_batch"], r["mean_wait_us"]
+        batch = "-" if mb is None else f"{float(mb):.2f}, {float(mw or 0):.0f}"  # type: ignore[arg-type]
+        print(f"| {float(r['window_us']):g} | {r['model']} | {r['mode']} | {r['sent']} | {r['answers']} | "  # type: ignore[arg-type]
+              f"{r['skipped']} | {float(r['rtt_p50_us']):,.0f} / {float(r['rtt_p99_us']):,.0f} / "  # type: ignore[arg-type]
+              f"{float(r['rtt_max_us']):,.0f} | {float(r['age_p99_us']):,.0f} | "  # type: ignore[arg-type]
+              f"{'-' if cpu is None else f'{float(cpu):.0f}'} | {batch} | "  # type: ignore[arg-type]
+              f"{float(r['own_late_p99_us']):.0f} | {float(r['loadavg_1m']):.1f} |")  # type: ignore[arg-type]
+    return 0
+
+
+def run_staggered(port: int, sessions: int, seconds: float, pid: int, version: str) -> dict[str, object]:
+    """`sessions` wsload processes of one session each (independent timer phases), their figures combined."""
+    env = dict(os.environ, WSLOAD_PATH="/v1/robots/iiwa7/stream")
+    cpu0 = proc_cpu_s(pid)
+    procs = [subprocess.Popen([str(WSLOAD), "127.0.0.1", str(port), "iiwa7", "1", "1000", f"{seconds:g}", SAMPLE,
+                               "-1", version], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+             for _ in range(sessions)]
+    outs = [p.communicate(timeout=seconds + 120) for p in procs]
+    cpu1 = proc_cpu_s(pid)
+    if any(p.returncode for p in procs):
+        raise SystemExit(f"wsload failed: {[e for _, e in outs]}")
+    parts = [json.loads(o) for o, _ in outs]
+    r: dict[str, object] = {k: sum(int(p[k]) for p in parts) for k in ("sent", "answers", "skipped", "errors")}
+    r["sessions"] = sessions
+    r["rtt_p50_us"] = sorted(float(p["rtt_p50_us"]) for p in parts)[sessions // 2]
+    for k in ("rtt_p99_us", "rtt_max_us", "age_p99_us", "own_late_p99_us"):
+        r[k] = max(float(p[k]) for p in parts)
+    sent = int(r["sent"])  # type: ignore[call-overload]
+    r["server_cpu_us_per_sample"] = (cpu1 - cpu0) / sent * 1e6 if sent else None
+    return r
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--picows-path", default=None, help="a directory with picows and its dependencies")
+    ap.add_argument("--batching", action="store_true",
+                    help="only the cross-session batching rows: window 0 against the default, 8 sessions")
     args = ap.parse_args()
     if not WSLOAD.is_file():
         subprocess.run(["make", "-C", str(ROOT), "loadgen"], check=True)
+    if args.batching:
+        return batching(args)
     port = free_port()
     env = dict(os.environ, WRENCH_GRPC_PORT="0", WRENCH_NAIVE_STREAM="1")
     server = subprocess.Popen([sys.executable, "-m", "service.api", "--port", str(port), "--log-level", "warning"],

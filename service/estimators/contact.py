@@ -43,7 +43,8 @@ import numpy as np
 import pinocchio as pin
 
 from service.errors import WrenchError
-from service.estimators.linalg import svd_full
+from service.estimators import kernels
+from service.estimators.linalg import svd_full, svd_full_pair
 
 CONTACT_MODELS = ("wrench", "force", "force_on_link", "joint_torque")
 CONTACT_AXES = ("flange", "tool", "base", "world")
@@ -73,31 +74,31 @@ class FlangeSVD:
 
     A = (D J)^T [n, 6], D = diag(1, 1, 1, L, L, L) (L = `length_m`, m): every column of A is a lever arm (m).
     A = P diag(s) Q^T (P [n, n], s [k] descending, Qt = Q^T [6, 6], k = min(n, 6)). The single-sample estimators
-    compute it once per sample, in the same LAPACK call as their own SVD of J (`with_scaled`): their near-singular
-    test reads s, and the contact stage of a wrench at the flange in flange axes (the estimators' native output)
-    solves with it instead of a second Jacobian and SVD.
+    compute it once per sample, next to their own SVD of J (`with_scaled`): their near-singular test reads s, and
+    the contact stage of a wrench at the flange in flange axes (the estimators' native output) solves with it
+    instead of a second Jacobian and SVD.
     """
 
     __slots__ = ("length_m", "P", "s", "Qt", "s_list")
 
-    def __init__(self, length_m: float, U: np.ndarray, s: np.ndarray, Vt: np.ndarray):
-        """From the SVD D J = U diag(s) V^T [6, n] (so A = V diag(s) U^T: P = V, Q = U)."""
+    def __init__(self, length_m: float, P: np.ndarray, s: np.ndarray, Qt: np.ndarray):
         self.length_m = length_m
-        self.P, self.s, self.Qt = Vt.T, s, U.T
+        self.P, self.s, self.Qt = P, s, Qt
         self.s_list: list[float] = s.tolist()
 
     @staticmethod
     def with_scaled(J: np.ndarray, length_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, FlangeSVD]:
-        """(U [1, 6, 6], s [1, k], V^T [1, n, n]) of J [1, 6, n] and the FlangeSVD of D J, from one LAPACK call.
+        """(U [1, 6, 6], s [1, k], V^T [1, n, n]) of J [1, 6, n] and the FlangeSVD of A = (D J)^T.
 
         The first three are what `linalg.svd_full(J)` returns (the same gufunc on the same matrix: the same
-        numbers); the second matrix of the stack is D J.
+        numbers). A is factored as A, not as its transpose, as the contact stage always did: LAPACK's signs of the
+        singular vectors (the answers' weakest direction) differ between a matrix and its transpose.
         """
-        JJ = np.empty((2, *J.shape[1:]))
-        JJ[0] = JJ[1] = J[0]
-        JJ[1, 3:] *= length_m
-        U, s, Vt = svd_full(JJ)
-        return U[:1], s[:1], Vt[:1], FlangeSVD(length_m, U[1], s[1], Vt[1])
+        A = np.empty((1, J.shape[2], 6))
+        A[0] = J[0].T
+        A[0, :, 3:] *= length_m
+        (U, s, Vt), (P, sA, Qt) = svd_full_pair(J, A)
+        return U, s, Vt, FlangeSVD(length_m, P[0], sA[0], Qt[0])
 
     def rank(self) -> int:
         """How many directions the joints see: s_i above the rank tolerance (the rule of `near_singular`)."""
@@ -265,7 +266,8 @@ class ContactSolver:
     """
 
     def __init__(self, robot: Any, spec: ContactSpec, *, max_noise_gain: float = DEFAULT_MAX_NOISE_GAIN,
-                 damping_m: float = 0.0, length_m: float | None = None):
+                 damping_m: float = 0.0, length_m: float | None = None, compiled: bool = True):
+        """`compiled`: a sample's arithmetic after its SVD in `kernels.contact_one` where numba is available."""
         if not max_noise_gain > 0:
             raise ContactModelError("max_noise_gain", "must be a positive number of N per N·m")
         self.robot = robot
@@ -296,6 +298,7 @@ class ContactSolver:
         m = len(self.components)
         self._all_observable = np.ones((1, m), dtype=bool)
         self._all_observable.flags.writeable = False
+        self._kernels = kernels.get() if compiled else None
 
     @property
     def data(self) -> pin.Data:
@@ -413,8 +416,20 @@ class ContactSolver:
         numbers through); they are still computed where some component is not.
         """
         m = len(self.components)
-        k = len(sl)
         L = self.length_m
+        kern = self._kernels
+        if kern is not None:
+            x = np.empty(m)
+            noise = np.empty(m)
+            observable = np.empty(m, dtype=bool)
+            rank, weak_any, full, weakest_gain = kern.contact_one(P, s, Qt, tau_ext, L, self.weak_m, self.damping2,
+                                                                  values, x, noise, observable)
+            last = max(rank - 1, 0)
+            return _contact_answer(self.spec, self.components, x[None] if values or not full else None,
+                                   self._all_observable if full else observable[None], np.array([rank]),
+                                   noise[None], Qt[last][None], np.array([weakest_gain]),
+                                   np.array([weak_any or rank < self.generic_rank]), L, None)
+        k = len(sl)
         tol = max(RANK_TOLERANCE * sl[0], 1e-12) if k else 0.0
         rank = sum(1 for v in sl if v > tol)  # s descending: the seen directions come first
         gains = [1.0 / v for v in sl[:rank]] + [0.0] * (k - rank)

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from service.estimators import kernels
 from service.estimators.base import FLAG_NEAR_SINGULAR, Estimator, JointInputs, WrenchEstimate
 from service.estimators.contact import (
     DEFAULT_MAX_NOISE_GAIN,
@@ -77,7 +78,13 @@ class JacobianSolver:
     """
 
     def __init__(self, dof: int, damping: float = 0.0, intervals: ConformalIntervals | None = None, *,
-                 length_m: float = 1.0, max_noise_gain: float = DEFAULT_MAX_NOISE_GAIN, full_rank: int | None = None):
+                 length_m: float = 1.0, max_noise_gain: float = DEFAULT_MAX_NOISE_GAIN, full_rank: int | None = None,
+                 compiled: bool = True):
+        """A solver for `dof` joints.
+
+        `compiled`: run the arithmetic after the SVD in `kernels.jacobian_rows` where numba is available (the same
+        formula); False: the numpy reference.
+        """
         self.dof = int(dof)
         self.full_rank = min(6, self.dof) if full_rank is None else int(full_rank)
         self.length_m = float(length_m)
@@ -85,9 +92,9 @@ class JacobianSolver:
         self.k = min(6, self.dof)
         self.damping2 = float(damping) ** 2
         self.intervals = intervals
-        if intervals is not None:
-            self._scale = np.asarray(intervals.scale, dtype=float)
-            self._rho_ref = np.asarray(intervals.rho_ref, dtype=float)
+        self._scale = np.asarray(intervals.scale if intervals is not None else np.ones(6), dtype=float)
+        self._rho_ref = np.asarray(intervals.rho_ref if intervals is not None else np.ones(6), dtype=float)
+        self._kernels = kernels.get() if compiled else None
 
     def solve(self, J: np.ndarray, tau_ext: np.ndarray,
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
@@ -108,6 +115,9 @@ class JacobianSolver:
     def _solve(self, J: np.ndarray, tau_ext: np.ndarray, flags: np.ndarray, svd: Any = None,
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         U, s, Vt = svd_full(J) if svd is None else svd
+        if self._kernels is not None:
+            F, sigma = self._compiled(U, s, Vt, tau_ext, flags, True)
+            return F, self._padded(s), U, flags, sigma
         k = self.k
         s = self._padded(s)
         proj = np.einsum("nij,nj->ni", Vt[:, :k, :], tau_ext)  # V^T tau_ext, first k components
@@ -128,10 +138,27 @@ class JacobianSolver:
 
     def _observe(self, J: np.ndarray, flags: np.ndarray, svd: Any = None,
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-        U, s, _Vt = svd_full(J) if svd is None else svd
+        U, s, Vt = svd_full(J) if svd is None else svd
+        if self._kernels is not None:
+            sigma = self._compiled(U, s, Vt, None, flags, False)[1] if self.intervals is not None else None
+            return self._padded(s), U, flags, sigma
         s = self._padded(s)
         gain = self._gain(s[:, :self.k], flags) if self.intervals is not None else None
         return s, U, flags, self._sigma(U, gain)
+
+    def _compiled(self, U: np.ndarray, s: np.ndarray, Vt: np.ndarray, tau_ext: np.ndarray | None, flags: np.ndarray,
+                  want_F: bool) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(F [N, 6] or None, sigma [N, 6] or None) from `kernels.jacobian_rows`: `_gain`, F and `_sigma` per row."""
+        N = U.shape[0]
+        F = np.empty((N, 6))
+        sigma = np.empty((N, 6))
+        gain = np.empty((N, 6))
+        tau = tau_ext if tau_ext is not None else _no_torque(N, Vt.shape[1])
+        want_sigma = self.intervals is not None
+        self._kernels.jacobian_rows(U, s, Vt, np.asarray(tau, dtype=np.float64), np.asarray(flags, dtype=np.int64),
+                                    self.damping2, self.k, self._scale, self._rho_ref, want_F, want_sigma, F, sigma,
+                                    gain)
+        return (F if want_F else None), (sigma if want_sigma else None)
 
     def _one_flags(self, fsvd: FlangeSVD) -> np.ndarray:
         """One sample's flags [1] (FLAG_NEAR_SINGULAR or 0) from its scaled Jacobian's singular values."""
@@ -169,6 +196,11 @@ class JacobianSolver:
             gain = np.concatenate([gain, np.zeros((gain.shape[0], 6 - self.k))], axis=1)
         rho = np.sqrt(np.einsum("nij,nj->ni", U**2, gain**2))
         return self._scale * (0.5 + 0.5 * rho / self._rho_ref)
+
+
+def _no_torque(N: int, n: int) -> np.ndarray:
+    """A zero tau_ext [N, n] for `observe` (the kernel's F is not computed then)."""
+    return np.zeros((N, n))
 
 
 def single_sample(inputs: JointInputs, dof: int) -> bool:

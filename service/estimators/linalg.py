@@ -27,3 +27,12 @@ def svd_full(J: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return np.linalg.svd(J, full_matrices=True)
     with np.errstate(call=_svd_nonconvergence, invalid="call", over="ignore", divide="ignore", under="ignore"):
         return _SVD_FULL(J, signature="d->ddd")
+
+
+def svd_full_pair(A: np.ndarray, B: np.ndarray,
+                  ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """(svd_full(A), svd_full(B)) under one floating-point error state (the same gufunc calls, same numbers)."""
+    if _SVD_FULL is None or A.dtype != np.float64 or B.dtype != np.float64:  # pragma: no cover - fallback
+        return svd_full(A), svd_full(B)
+    with np.errstate(call=_svd_nonconvergence, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        return _SVD_FULL(A, signature="d->ddd"), _SVD_FULL(B, signature="d->ddd")

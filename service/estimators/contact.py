@@ -422,8 +422,8 @@ class ContactSolver:
             x = np.empty(m)
             noise = np.empty(m)
             observable = np.empty(m, dtype=bool)
-            rank, weak_any, full, weakest_gain = kern.contact_one(P, s, Qt, tau_ext, L, self.weak_m, self.damping2,
-                                                                  values, x, noise, observable)
+            rank, weak_any, full, weakest_gain = kern.contact_one(P, s, Qt, kernels.writable(tau_ext), L, self.weak_m,
+                                                                  self.damping2, values, x, noise, observable)
             last = max(rank - 1, 0)
             return _contact_answer(self.spec, self.components, x[None] if values or not full else None,
                                    self._all_observable if full else observable[None], np.array([rank]),

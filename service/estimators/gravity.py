@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
+from service.estimators import kernels
 from service.physics.core import STANDARD_GRAVITY, Physics, as_joint_batch, as_vector_batch
 from service.robots.robot import Robot
 
@@ -66,9 +67,10 @@ class PointMassTerms:
     `point_mass_torque`).
     """
 
-    __slots__ = ("w", "W", "M", "prismatic", "any_prismatic")
+    __slots__ = ("w", "W", "M", "prismatic", "any_prismatic", "_kernels")
 
-    def __init__(self, weights_kg: np.ndarray, prismatic: np.ndarray):
+    def __init__(self, weights_kg: np.ndarray, prismatic: np.ndarray, compiled: bool = True):
+        """`compiled`: evaluate in `kernels.point_mass_rows` where numba is available (False: numpy, the reference)."""
         self.w = np.array(weights_kg, dtype=float)
         n = self.w.shape[0]
         self.W = np.cumsum(self.w[::-1])[::-1]  # [n]
@@ -80,8 +82,15 @@ class PointMassTerms:
             self.M[j, j + 1:] = self.w[j:]
         self.prismatic = np.asarray(prismatic, dtype=bool)
         self.any_prismatic = bool(np.any(self.prismatic))
+        self._kernels = kernels.get() if compiled else None
 
     def torque(self, frames: np.ndarray, gravity_base: np.ndarray) -> np.ndarray:
+        kern = self._kernels
+        if kern is not None and frames.dtype == np.float64 and gravity_base.dtype == np.float64:
+            out = np.empty((frames.shape[0], self.M.shape[0]))
+            kern.point_mass_rows(kernels.writable(frames), kernels.writable(gravity_base), self.M, self.W,
+                                 self.prismatic, out)
+            return out
         origins = frames[:, :, :3, 3]  # [N, n+1, 3]: o_1..o_n, then the flange
         axes = frames[:, :-1, :3, 2]  # [N, n, 3]
         lever = np.einsum("jm,nmk->njk", self.M, origins)  # [N, n, 3]

@@ -155,9 +155,10 @@ class JacobianSolver:
         gain = np.empty((N, 6))
         tau = tau_ext if tau_ext is not None else _no_torque(N, Vt.shape[1])
         want_sigma = self.intervals is not None
-        self._kernels.jacobian_rows(U, s, Vt, np.asarray(tau, dtype=np.float64), np.asarray(flags, dtype=np.int64),
-                                    self.damping2, self.k, self._scale, self._rho_ref, want_F, want_sigma, F, sigma,
-                                    gain)
+        tau = kernels.writable(np.asarray(tau, dtype=np.float64))
+        flags = kernels.writable(np.asarray(flags, dtype=np.int64))
+        self._kernels.jacobian_rows(U, s, Vt, tau, flags, self.damping2, self.k, self._scale, self._rho_ref, want_F,
+                                    want_sigma, F, sigma, gain)
         return (F if want_F else None), (sigma if want_sigma else None)
 
     def _one_flags(self, fsvd: FlangeSVD) -> np.ndarray:

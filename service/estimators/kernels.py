@@ -8,6 +8,7 @@ stay numpy's (the same LAPACK call, so the same singular values and vectors, sig
   calibrated half-widths), row by row: one formula for every batch size, so a sample answers the same numbers alone
   or in a batch.
 - `contact_one`: `contact.ContactSolver`'s one-sample solve from the SVD of its scaled J_c^T.
+- `point_mass_rows`: seed 000 eq. 21, `gravity.PointMassTerms.torque` (the point-mass gravity model), per row.
 
 Compiled once per process when an estimator is built (`get`: numba's on-disk cache makes later starts cheap), never
 on a sample. Without numba (not installed, or WRENCH_NUMBA=0), `get` returns None and the numpy code runs: the same
@@ -64,17 +65,28 @@ def _compile(numba: Any, cache: bool) -> _Kernels:
         f8_2, f8_1, f8_2, f8_1, numba.float64, numba.float64, numba.float64, numba.boolean, f8_1, f8_1,
         numba.boolean[:])
     opts = {"cache": cache, "nogil": True, "fastmath": False, "boundscheck": False}
-    ns = _Kernels(numba.njit(jac, **opts)(_jacobian_rows), numba.njit(con, **opts)(_contact_one))
+    pm = numba.void(numba.float64[:, :, :, :], f8_2, f8_2, f8_1, numba.boolean[:], f8_2)
+    ns = _Kernels(numba.njit(jac, **opts)(_jacobian_rows), numba.njit(con, **opts)(_contact_one),
+                  numba.njit(pm, **opts)(_point_mass_rows))
     ns.warm()
     return ns
 
 
-class _Kernels:
-    __slots__ = ("jacobian_rows", "contact_one")
+def writable(a: np.ndarray) -> np.ndarray:
+    """`a`, or a copy where it is read-only (a broadcast view, a frozen constant).
 
-    def __init__(self, jacobian_rows: Any, contact_one: Any):
+    The kernels' signatures take writable arrays.
+    """
+    return a if a.flags.writeable else a.copy()
+
+
+class _Kernels:
+    __slots__ = ("jacobian_rows", "contact_one", "point_mass_rows")
+
+    def __init__(self, jacobian_rows: Any, contact_one: Any, point_mass_rows: Any):
         self.jacobian_rows = jacobian_rows
         self.contact_one = contact_one
+        self.point_mass_rows = point_mass_rows
 
     def warm(self) -> None:
         """One call of each on a tiny problem (a failure here is a broken install, not a bad sample)."""
@@ -90,6 +102,9 @@ class _Kernels:
         P, Qt = np.eye(7), np.eye(6)
         self.contact_one(P, s[0], Qt, np.zeros(7), 1.0, 0.02, 0.0, True, np.empty(6), np.empty(6),
                          np.empty(6, dtype=np.bool_))
+        frames = np.broadcast_to(np.eye(4), (1, 8, 4, 4)).copy()
+        self.point_mass_rows(frames, np.zeros((1, 3)), np.zeros((7, 8)), np.zeros(7), np.zeros(7, dtype=np.bool_),
+                             np.empty((1, 7)))
 
 
 # --- the kernels (plain Python: numba compiles them; the numpy code they mirror is cited in each) ----------------
@@ -194,3 +209,35 @@ def _contact_one(P: np.ndarray, s: np.ndarray, Qt: np.ndarray, tau_ext: np.ndarr
     last = rank - 1 if rank > 0 else 0
     weakest_gain = 1.0 / s[last] if rank > 0 else np.inf
     return rank, weak, full, weakest_gain
+
+
+def _point_mass_rows(frames: np.ndarray, gravity_base: np.ndarray, M: np.ndarray, W: np.ndarray,
+                     prismatic: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """`gravity.PointMassTerms.torque` per row r (writes out [N, n], N·m or N).
+
+    lever_j = sum_m M[j, m] x_m over the points x = (o_1..o_n, flange) (frames[r, m, :3, 3]); revolute joint j:
+    tau_j = -g · (z_j × lever_j); prismatic: -W_j g · z_j (z_j = frames[r, j, :3, 2]).
+    """
+    N = frames.shape[0]
+    n = M.shape[0]
+    npts = M.shape[1]
+    for r in range(N):
+        g0, g1, g2 = gravity_base[r, 0], gravity_base[r, 1], gravity_base[r, 2]
+        for j in range(n):
+            z0, z1, z2 = frames[r, j, 0, 2], frames[r, j, 1, 2], frames[r, j, 2, 2]
+            if prismatic[j]:
+                out[r, j] = -W[j] * (g0 * z0 + g1 * z1 + g2 * z2)
+                continue
+            l0 = 0.0
+            l1 = 0.0
+            l2 = 0.0
+            for m in range(npts):
+                w = M[j, m]
+                if w != 0.0:
+                    l0 += w * frames[r, m, 0, 3]
+                    l1 += w * frames[r, m, 1, 3]
+                    l2 += w * frames[r, m, 2, 3]
+            c0 = z1 * l2 - z2 * l1
+            c1 = z2 * l0 - z0 * l2
+            c2 = z0 * l1 - z1 * l0
+            out[r, j] = -(g0 * c0 + g1 * c1 + g2 * c2)

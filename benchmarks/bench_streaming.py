@@ -1,9 +1,11 @@
-"""Streaming at 1 kHz: the service beside a naive FastAPI handler and a picows echo, driven by the compiled
-load generator (clients/loadgen/wsload, `make loadgen`), 1 and 8 sessions, the robot's default model and PFEM.
+"""Streaming at 1 kHz: the service (its HTTP port's stream and its lean stream port) beside a naive FastAPI handler
+and a picows echo, driven by the compiled load generator (clients/loadgen/wsload, `make loadgen`), 1 and 8
+sessions, the robot's default model and PFEM.
 
     .venv/bin/python benchmarks/bench_streaming.py [--seconds 5] [--rounds 2] [--picows-path DIR] [--batching]
 
-One service process (`python -m service.api`, WRENCH_NAIVE_STREAM=1 for the naive route) and, when picows
+One service process (`python -m service.api --stream-port P`, WRENCH_NAIVE_STREAM=1 for the naive route: the
+"service lean" rows are the same process's service.api.leanws port) and, when picows
 imports (from --picows-path or the interpreter's own packages), one picows echo process (benchmarks/
 picows_echo.py). Configurations alternate within each round (the shared machine's load drifts). Each row: the
 generator's round trips (p50/p99/max), the answers' own age (service clock, deadline sessions), samples the
@@ -31,6 +33,9 @@ from clients.server import proc_cpu_s  # noqa: E402
 
 WSLOAD = ROOT / "clients" / "loadgen" / "wsload"
 SAMPLE = '"q":[0.3,0.6,-0.4,-1.2,0.5,0.8,0.1],"tau":[1.0,-20.0,2.0,6.0,-5.0,1.5,0.2]'
+#: The same sample with a joint missing: every one is refused (an error frame, no estimate), so its rows time the
+#: transport, the decode and the checks alone ("refused sample" rows: wsload times error frames too).
+REFUSED = '"q":[0.3,0.6,-0.4,-1.2,0.5,0.8],"tau":[1.0,-20.0,2.0,6.0,-5.0,1.5,0.2]'
 
 
 def free_port() -> int:
@@ -66,11 +71,11 @@ def wait_port(port: int, proc: subprocess.Popen[bytes]) -> None:
 
 
 def run(port: int, path: str, sessions: int, seconds: float, pid: int, deadline: float = -1.0,
-        version: str = "-") -> dict[str, object]:
+        version: str = "-", sample: str = SAMPLE) -> dict[str, object]:
     env = dict(os.environ, WSLOAD_PATH=path)
     cpu0 = proc_cpu_s(pid)
     out = subprocess.run([str(WSLOAD), "127.0.0.1", str(port), "iiwa7", str(sessions), "1000", f"{seconds:g}",
-                          SAMPLE, f"{deadline:g}", version], capture_output=True, text=True, env=env,
+                          sample, f"{deadline:g}", version], capture_output=True, text=True, env=env,
                          timeout=seconds + 120)
     cpu1 = proc_cpu_s(pid)
     if out.returncode != 0:
@@ -194,9 +199,10 @@ def main() -> int:
     if args.batching:
         return batching(args)
     port = free_port()
+    lean_port = free_port()
     env = dict(os.environ, WRENCH_GRPC_PORT="0", WRENCH_NAIVE_STREAM="1")
-    server = subprocess.Popen([sys.executable, "-m", "service.api", "--port", str(port), "--log-level", "warning"],
-                              cwd=ROOT, env=env, stdout=subprocess.DEVNULL)
+    server = subprocess.Popen([sys.executable, "-m", "service.api", "--port", str(port), "--stream-port",
+                               str(lean_port), "--log-level", "warning"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL)
     echo = None
     echo_port = free_port()
     penv = dict(os.environ)
@@ -216,15 +222,23 @@ def main() -> int:
         for sessions in (1, 8):
             for version in (default_version, "pfem-1"):
                 configs.append(("service", "/v1/robots/iiwa7/stream", port, version, -1.0, sessions))
+                configs.append(("service lean", "/v1/robots/iiwa7/stream", lean_port, version, -1.0, sessions))
                 configs.append(("naive FastAPI", "/v1/robots/iiwa7/stream-naive", port, version, -1.0, sessions))
             if echo is not None:
                 configs.append(("picows echo", "/", echo_port, "-", -1.0, sessions))
+            # the transport's own cost: refused samples (error frames, no estimate) on both ports
+            configs.append(("service, refused sample", "/v1/robots/iiwa7/stream", port, default_version, -1.0,
+                            sessions))
+            configs.append(("service lean, refused sample", "/v1/robots/iiwa7/stream", lean_port, default_version,
+                            -1.0, sessions))
         # the lossless protocol under the same load: what the deadline replaces
         configs.append(("service, deadline_s 0", "/v1/robots/iiwa7/stream", port, default_version, 0.0, 1))
+        configs.append(("service lean, deadline_s 0", "/v1/robots/iiwa7/stream", lean_port, default_version, 0.0, 1))
         for rnd in range(args.rounds):
             for name, path, p, version, deadline, sessions in configs:
                 pid = echo.pid if p == echo_port and echo is not None else server.pid
-                r = run(p, path, sessions, args.seconds, pid, deadline, version)
+                r = run(p, path, sessions, args.seconds, pid, deadline, version,
+                        REFUSED if name.endswith("refused sample") else SAMPLE)
                 r.update(engine=name, model=version if version != "-" else "", round=rnd,
                          loadavg_1m=os.getloadavg()[0])
                 rows.append(r)
@@ -243,7 +257,8 @@ def main() -> int:
     for r in rows:
         cpu = r["server_cpu_us_per_sample"]
         age = float(r["age_p99_us"])  # type: ignore[arg-type]
-        print(f"| {r['engine']} | {r['model'] or '-'} | {r['sessions']} | {r['sent']} | {r['answers']} | "
+        answers = f"{r['answers']}" + (f" (+{r['errors']} error frames)" if r.get("errors") else "")
+        print(f"| {r['engine']} | {r['model'] or '-'} | {r['sessions']} | {r['sent']} | {answers} | "
               f"{r['skipped']} | {float(r['rtt_p50_us']):,.0f} / {float(r['rtt_p99_us']):,.0f} / "  # type: ignore[arg-type]
               f"{float(r['rtt_max_us']):,.0f} | {'-' if age < 0 else f'{age:,.0f}'} | "  # type: ignore[arg-type]
               f"{'-' if cpu is None else f'{float(cpu):.0f}'} | {float(r['own_late_p99_us']):.0f}, "  # type: ignore[arg-type]

@@ -13,6 +13,8 @@
  * SAMPLE_JSON is the sample's channels without seq, e.g. '"q":[0.3,0.6],"tau":[1.0,2.0]'. DEADLINE_S < 0
  * leaves the hello without deadline_s (the service's default); VERSION pins a model version ("-": the active
  * one). WSLOAD_PATH overrides the URL path (another endpoint of the same protocol). Prints one JSON line.
+ * Error frames count in the round trips too: a SAMPLE_JSON the service refuses times the transport and the
+ * checks alone (no estimate).
  */
 #define _GNU_SOURCE
 #include <arpa/inet.h>
@@ -280,6 +282,7 @@ int main(int argc, char **argv) {
                             if (c) skipped_total += (uint64_t)atoll(c + 8);
                         } else if (strncmp(p, "{\"type\":\"error\"", 15) == 0) {
                             errors++;
+                            if (seq > 0 && n_rtt < max_samples) rtt[n_rtt++] = t_rx - s->t_sent[seq % RING];
                         }
                     }
                 }

@@ -6,6 +6,7 @@ same client, so "the same" is checked against the HTTP port's live behaviour, no
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from types import SimpleNamespace
@@ -42,12 +43,20 @@ def start(settings, registry, **update):
                                   TRANSPORT: f"ws://127.0.0.1:{state.stream_port}"})
 
 
+@contextlib.contextmanager
+def served(settings, registry, **update):
+    live = start(settings, registry, **update)
+    try:
+        yield live
+    finally:
+        live.server.should_exit = True
+        live.thread.join(10)
+
+
 @pytest.fixture
 def live(settings, registry):
-    live = start(settings, registry)
-    yield live
-    live.server.should_exit = True
-    live.thread.join(10)
+    with served(settings, registry) as live:
+        yield live
 
 
 def wait_until(condition, what: str) -> None:
@@ -164,8 +173,7 @@ def test_fragmented_message_is_one_sample(live):
 
 
 def test_message_above_the_frame_limit_closes_with_1009(settings, registry):
-    live = start(settings, registry, max_frame_bytes=4096)
-    try:
+    with served(settings, registry, max_frame_bytes=4096) as live:
         for name, base in live.ports.items():
             for fragments in (False, True):
                 with connect(base + STREAM, max_size=None) as ws:
@@ -176,9 +184,6 @@ def test_message_above_the_frame_limit_closes_with_1009(settings, registry):
                     with pytest.raises(ConnectionClosed):
                         ws.recv(timeout=WAIT_S)
                     assert ws.close_code == 1009, (name, fragments, ws.close_code)
-    finally:
-        live.server.should_exit = True
-        live.thread.join(10)
 
 
 def test_unknown_path_is_404_and_a_foreign_origin_403_on_both_ports(live):
@@ -198,10 +203,9 @@ def test_unknown_path_is_404_and_a_foreign_origin_403_on_both_ports(live):
 
 def test_max_sessions_is_refused_alike(settings, registry):
     """Connections still in their hello hold their place on either port; the next gets 4503 and the reason."""
-    live = start(settings, registry, max_sessions=2, hello_timeout_s=WAIT_S)
-    state = live.state
-    refusals = {}
-    try:
+    with served(settings, registry, max_sessions=2, hello_timeout_s=WAIT_S) as live:
+        state = live.state
+        refusals = {}
         for name, base in live.ports.items():
             with connect(base + STREAM) as w1, connect(base + STREAM):
                 wait_until(lambda: state.sessions == 2, "two admitted connections")
@@ -210,9 +214,6 @@ def test_max_sessions_is_refused_alike(settings, registry):
                 w1.send(json.dumps({"type": "hello"}))  # the admitted ones still open their session
                 assert recv(w1)["type"] == "session"
             wait_until(lambda: state.sessions == 0, "every place given back")
-    finally:
-        live.server.should_exit = True
-        live.thread.join(10)
     err, code, why = refusals[TRANSPORT]
     assert err["error"] == "too_many_sessions" and code == 4503 and "2 streaming sessions" in why
     assert refusals[TRANSPORT] == refusals["websocket"]
@@ -221,8 +222,7 @@ def test_max_sessions_is_refused_alike(settings, registry):
 
 def test_a_session_on_one_port_holds_a_place_on_the_other(settings, registry):
     """One max_sessions for the service: the lean port's sessions count against the HTTP port's and back."""
-    live = start(settings, registry, max_sessions=1)
-    try:
+    with served(settings, registry, max_sessions=1) as live:
         for first, second in ((TRANSPORT, "websocket"), ("websocket", TRANSPORT)):
             with connect(live.ports[first] + STREAM) as w1:
                 w1.send(json.dumps({"type": "hello"}))
@@ -231,22 +231,15 @@ def test_a_session_on_one_port_holds_a_place_on_the_other(settings, registry):
                     err, code, _ = closed(w2)
                 assert err["error"] == "too_many_sessions" and code == 4503
             wait_until(lambda: live.state.sessions == 0, "the place given back")
-    finally:
-        live.server.should_exit = True
-        live.thread.join(10)
 
 
 def test_hello_timeout_closes_a_silent_connection_alike(settings, registry):
-    live = start(settings, registry, hello_timeout_s=0.2)
-    try:
+    with served(settings, registry, hello_timeout_s=0.2) as live:
         results = {}
         for name, base in live.ports.items():
             with connect(base + STREAM) as ws:
                 results[name] = closed(ws)  # waits for the server's close, however long the host takes
         wait_until(lambda: live.state.sessions == 0, "every place given back")
-    finally:
-        live.server.should_exit = True
-        live.thread.join(10)
     err, code, why = results[TRANSPORT]
     assert err["error"] == "hello_timeout" and code == 4408 and "no hello within 0.2 s" in why
     assert results[TRANSPORT] == results["websocket"]
@@ -254,9 +247,8 @@ def test_hello_timeout_closes_a_silent_connection_alike(settings, registry):
 
 
 def test_per_client_cap_alike(settings, registry):
-    live = start(settings, registry, max_sessions_per_client=1)
-    results = {}
-    try:
+    with served(settings, registry, max_sessions_per_client=1) as live:
+        results = {}
         for name, base in live.ports.items():
             with connect(base + STREAM) as w1:
                 w1.send(json.dumps({"type": "hello"}))
@@ -264,9 +256,6 @@ def test_per_client_cap_alike(settings, registry):
                 with connect(base + STREAM) as w2:
                     results[name] = closed(w2)
             wait_until(lambda: live.state.sessions == 0, "the place given back")
-    finally:
-        live.server.should_exit = True
-        live.thread.join(10)
     err, code, why = results[TRANSPORT]
     assert err["error"] == "too_many_from_client" and code == 4429 and "127.0.0.1" in why
     assert results[TRANSPORT] == results["websocket"]

@@ -1,4 +1,5 @@
-"""Optional TLS from settings: HTTP/WebSocket (uvicorn ssl options) and gRPC (server credentials) on one pair."""
+"""Optional TLS from settings: HTTP/WebSocket (uvicorn ssl options), the lean stream port and gRPC (server
+credentials) on one pair."""
 
 from __future__ import annotations
 
@@ -34,7 +35,8 @@ def cert_pair(tmp_path):
 
 def test_https_wss_and_grpc_tls_serve_with_one_pair(registry_dir, cert_pair):
     cert, key = cert_pair
-    settings = Settings(registry=registry_dir, token=TOKEN, grpc_port=0, tls_certfile=cert, tls_keyfile=key)
+    settings = Settings(registry=registry_dir, token=TOKEN, grpc_port=0, stream_port=0, tls_certfile=cert,
+                        tls_keyfile=key)
     app = create_app(settings, Registry(registry_dir, TOKEN))
     server, thread, port = serve_in_thread(app, **tls_options(settings))
     try:
@@ -45,9 +47,12 @@ def test_https_wss_and_grpc_tls_serve_with_one_pair(registry_dir, cert_pair):
             httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=5)
         from websockets.sync.client import connect
 
-        with connect(f"wss://127.0.0.1:{port}/v1/robots/iiwa7/stream", ssl=ctx) as ws:
-            ws.send('{"type": "hello", "rate_hz": 100, "deadline_s": 0}')
-            assert '"session"' in ws.recv(timeout=60)
+        for stream_port in (port, app.state.wrench.stream_port):  # the HTTP port's stream, the lean port's
+            with connect(f"wss://127.0.0.1:{stream_port}/v1/robots/iiwa7/stream", ssl=ctx) as ws:
+                ws.send('{"type": "hello", "rate_hz": 100, "deadline_s": 0}')
+                assert '"session"' in ws.recv(timeout=60)
+        with pytest.raises(Exception):  # noqa: B017, PT011 - plaintext to the lean TLS port: no handshake
+            connect(f"ws://127.0.0.1:{app.state.wrench.stream_port}/v1/robots/iiwa7/stream", open_timeout=30)
         creds = grpc.ssl_channel_credentials(root_certificates=cert.read_bytes())
         with grpc.secure_channel(f"127.0.0.1:{app.state.wrench.grpc_port}", creds) as channel:
             resp = pb_grpc.WrenchStub(channel).Estimate(pb.EstimateRequest(robot="iiwa7", q=Q, tau=TAU), timeout=60)

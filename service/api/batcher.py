@@ -7,7 +7,8 @@ default 150 µs, stated in the session info, the `wrench_batch_window_seconds` g
 `wrench_batch_size` and `wrench_batch_wait_seconds` histograms); the batch is estimated when
 
 - as many samples wait as sessions of the bundle are open (everyone has sent: no reason to wait longer), or
-- the window ends (an `asyncio` timer, `loop.call_at`: no polling), or
+- the window ends (a timer the event loop waits on: `service.api.ticktimer`, a timerfd with microsecond
+  resolution, since `loop.call_at` has whole milliseconds under uvloop; no polling), or
 - the earliest deadline of a waiting sample comes (the window never makes a sample's estimate start after its
   deadline: `service.api.realtime`'s guarantee holds).
 
@@ -30,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from service.api.metrics import BatchedHistogram
+from service.api.ticktimer import TickTimer
 from service.estimators.base import JointInputs, WrenchEstimate
 
 _FIELDS = tuple(JointInputs.__dataclass_fields__)
@@ -52,8 +54,9 @@ class Batcher:
         self.window_s = float(window_s)
         self.sessions = 0  # open sessions of this bundle (ServiceState.acquire_batcher / release_batcher)
         self._pending: list[tuple[JointInputs, asyncio.Future[Result], float]] = []
-        self._timer: asyncio.Handle | None = None
-        self._flush_at = math.inf  # loop time the scheduled flush runs at
+        self._tick: TickTimer | None = None
+        self._soon = False  # a window-0 flush is scheduled for the next loop turn
+        self._flush_at = math.inf  # time.perf_counter when the open window's batch runs
         self.batches = 0  # estimates of more than one sample
         self.batched_samples = 0
         self.flushes = 0  # windows closed (any size)
@@ -89,24 +92,30 @@ class Batcher:
             self._flush()  # everyone has sent: waiting longer gains nothing
             return fut
         if self.window_s <= 0:
-            if self._timer is None:
-                self._timer = loop.call_soon(self._flush)
+            if not self._soon:
+                self._soon = True
+                loop.call_soon(self._flush_soon)
             return fut
-        t_loop = loop.time()
-        flush_at = t_loop + self.window_s if len(pending) == 1 else self._flush_at
+        flush_at = now + self.window_s if len(pending) == 1 else self._flush_at
         if latest_start is not None:
-            flush_at = min(flush_at, t_loop + (latest_start - now))
-        if self._timer is None or flush_at < self._flush_at:
-            if self._timer is not None:
-                self._timer.cancel()
-            self._timer = loop.call_at(flush_at, self._flush)
+            flush_at = min(flush_at, latest_start)
+        if flush_at < self._flush_at:
             self._flush_at = flush_at
+            tick = self._tick
+            if tick is None or tick.loop is not loop:
+                if tick is not None:
+                    tick.close()
+                tick = self._tick = TickTimer(loop, self._flush)
+            # Re-arming replaces the previous expiry, so the timer only ever fires for the open window (a batch
+            # flushed early leaves it armed: its expiry then finds nothing pending, or the next window re-arms).
+            tick.arm(flush_at - now)
         return fut
 
+    def _flush_soon(self) -> None:
+        self._soon = False
+        self._flush()
+
     def _flush(self) -> None:
-        if self._timer is not None:
-            self._timer.cancel()
-            self._timer = None
         self._flush_at = math.inf
         items, self._pending = self._pending, []
         if not items:
@@ -162,6 +171,9 @@ class Batcher:
     def close(self) -> None:
         """The last session of the bundle has ended: record what the metrics still count locally."""
         self.flush_metrics()
+        if self._tick is not None:
+            self._tick.close()
+            self._tick = None
 
 
 def concat_inputs(parts: list[JointInputs]) -> JointInputs:

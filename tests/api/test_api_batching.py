@@ -242,3 +242,47 @@ def test_the_skip_rule_counts_the_batching_window(window_us, skipped):
     answers = [f for f in frames if f["type"] == "answer"]
     assert [f["seq"] for f in answers] == list(range(skipped, 2))
     assert answers[-1]["skipped"] == skipped
+
+
+@pytest.mark.parametrize("loop_kind", ["asyncio", "uvloop"])
+def test_a_sub_millisecond_window_is_kept_on_either_loop(registry, loop_kind):
+    """uvloop runs a call_at under 0.5 ms at once and asyncio rounds it up to 1 ms; the window's timer does
+    neither: a sample whose batch no other session completes waits at least the window (never less: the
+    timer cannot expire early), then is answered."""
+    bundle = registry.get("iiwa7")
+    one = JointInputs.build(bundle.robot, [[0.3, 0.6, -0.4, -1.2, 0.5, 0.8, 0.1]],
+                            tau=[[1.0, -20.0, 2.0, 6.0, -5.0, 1.5, 0.2]])
+    window_s = 300e-6
+
+    async def run():
+        b = Batcher(bundle, window_s)
+        b.sessions = 2
+        waits = [(await asyncio.wait_for(b.submit(one), 60))[2] for _ in range(20)]
+        b.close()
+        return waits
+
+    if loop_kind == "uvloop":
+        uvloop = pytest.importorskip("uvloop")
+        waits = uvloop.run(run())
+    else:
+        waits = asyncio.run(run())
+    assert min(waits) >= window_s
+
+
+def test_the_tick_timer_fires_and_rearming_replaces_its_time():
+    from service.api.ticktimer import TickTimer
+
+    async def run():
+        loop = asyncio.get_running_loop()
+        fired = asyncio.Event()
+        timer = TickTimer(loop, fired.set)
+        timer.arm(3600.0)
+        timer.arm(1e-4)  # replaces the hour
+        await asyncio.wait_for(fired.wait(), 60)
+        precise = timer.precise
+        timer.close()
+        return precise
+
+    import sys
+
+    assert asyncio.run(run()) is sys.platform.startswith("linux")

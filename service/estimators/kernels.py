@@ -9,6 +9,7 @@ stay numpy's (the same LAPACK call, so the same singular values and vectors, sig
   or in a batch.
 - `contact_one`: `contact.ContactSolver`'s one-sample solve from the SVD of its scaled J_c^T.
 - `point_mass_rows`: seed 000 eq. 21, `gravity.PointMassTerms.torque` (the point-mass gravity model), per row.
+- `envelope_row`: `envelope.InputEnvelope.check` of one feature row (mask and distance outside).
 
 Compiled once per process when an estimator is built (`get`: numba's on-disk cache makes later starts cheap), never
 on a sample. Without numba (not installed, or WRENCH_NUMBA=0), `get` returns None and the numpy code runs: the same
@@ -66,8 +67,9 @@ def _compile(numba: Any, cache: bool) -> _Kernels:
         numba.boolean[:])
     opts = {"cache": cache, "nogil": True, "fastmath": False, "boundscheck": False}
     pm = numba.void(numba.float64[:, :, :, :], f8_2, f8_2, f8_1, numba.boolean[:], f8_2)
+    env = numba.float64(f8_1, numba.int64[:], f8_1, f8_1, f8_1, numba.boolean[:])
     ns = _Kernels(numba.njit(jac, **opts)(_jacobian_rows), numba.njit(con, **opts)(_contact_one),
-                  numba.njit(pm, **opts)(_point_mass_rows))
+                  numba.njit(pm, **opts)(_point_mass_rows), numba.njit(env, **opts)(_envelope_row))
     ns.warm()
     return ns
 
@@ -81,12 +83,13 @@ def writable(a: np.ndarray) -> np.ndarray:
 
 
 class _Kernels:
-    __slots__ = ("jacobian_rows", "contact_one", "point_mass_rows")
+    __slots__ = ("jacobian_rows", "contact_one", "point_mass_rows", "envelope_row")
 
-    def __init__(self, jacobian_rows: Any, contact_one: Any, point_mass_rows: Any):
+    def __init__(self, jacobian_rows: Any, contact_one: Any, point_mass_rows: Any, envelope_row: Any):
         self.jacobian_rows = jacobian_rows
         self.contact_one = contact_one
         self.point_mass_rows = point_mass_rows
+        self.envelope_row = envelope_row
 
     def warm(self) -> None:
         """One call of each on a tiny problem (a failure here is a broken install, not a bad sample)."""
@@ -105,6 +108,7 @@ class _Kernels:
         frames = np.broadcast_to(np.eye(4), (1, 8, 4, 4)).copy()
         self.point_mass_rows(frames, np.zeros((1, 3)), np.zeros((7, 8)), np.zeros(7), np.zeros(7, dtype=np.bool_),
                              np.empty((1, 7)))
+        self.envelope_row(np.zeros(4), np.arange(2), np.zeros(2), np.ones(2), np.ones(2), np.empty(2, dtype=np.bool_))
 
 
 # --- the kernels (plain Python: numba compiles them; the numpy code they mirror is cited in each) ----------------
@@ -241,3 +245,24 @@ def _point_mass_rows(frames: np.ndarray, gravity_base: np.ndarray, M: np.ndarray
             c1 = z2 * l0 - z0 * l2
             c2 = z0 * l1 - z1 * l0
             out[r, j] = -(g0 * c0 + g1 * c1 + g2 * c2)
+
+
+def _envelope_row(x: np.ndarray, cols: np.ndarray, lower: np.ndarray, upper: np.ndarray, inv_span: np.ndarray,
+                  mask: np.ndarray) -> float:  # pragma: no cover - compiled
+    """`InputEnvelope.check` of the channels x[cols] of one sample.
+
+    Writes mask [C]; returns the distance outside (`InputEnvelope.distance`, in training spans), or -1.0 where no
+    channel is outside.
+    """
+    out = False
+    d = 0.0
+    for c in range(cols.shape[0]):
+        v = x[cols[c]]
+        bad = v < lower[c] or v > upper[c]
+        mask[c] = bad
+        if bad:
+            out = True
+        below = (lower[c] - v) * inv_span[c]
+        above = (v - upper[c]) * inv_span[c]
+        d = max(d, max(below, above))
+    return d if out else -1.0

@@ -24,9 +24,10 @@ import onnxruntime as ort
 import pinocchio as pin
 
 from service.errors import WrenchError
+from service.estimators import kernels
 from service.estimators.base import FLAG_OUT_OF_RANGE, Estimator, JointInputs, WrenchEstimate
 from service.estimators.contact import characteristic_length, flange_rank
-from service.estimators.envelope import InputEnvelope, joint_channel_names, widen_sigma
+from service.estimators.envelope import SIGMA_GROWTH, InputEnvelope, joint_channel_names, widen_sigma
 from service.estimators.gravity import (
     GravityModel,
     NominalGravity,
@@ -151,6 +152,7 @@ class StaticDNNEstimator(Estimator):
         #: The training envelope of the range-checked feature columns (None: the bundle records no ranges).
         self.envelope = (InputEnvelope(tuple(names), self._range_lo, self._range_hi, RANGE_TOLERANCE) if cols
                          else None)
+        self._kernels = kernels.get()
         # Input buffers for small batches (the streaming case): no allocation per call for the float32 copy;
         # one set per thread (Physics is per thread too), so concurrent requests never share a buffer.
         self._local = threading.local()
@@ -307,6 +309,15 @@ class StaticDNNEstimator(Estimator):
         env = self.envelope
         if env is None:
             return WrenchEstimate.unchecked(wrench, "flange", sigma, flags, s, U, -tau_delta, flange_svd=fsvd)
+        if fsvd is not None and self._kernels is not None:  # one sample: the same test in one compiled loop
+            mask = np.empty((1, env.size), dtype=bool)
+            d = self._kernels.envelope_row(kernels.writable(X[0]), self._range_cols, env.lower_bound,
+                                           env.upper_bound, env.inv_span, mask[0])
+            if d >= 0.0:
+                flags |= FLAG_OUT_OF_RANGE
+                sigma = None if sigma is None else sigma * (1.0 + SIGMA_GROWTH * d)
+            return WrenchEstimate.unchecked(wrench, "flange", sigma, flags, s, U, -tau_delta, mask, env.channels,
+                                            flange_svd=fsvd)
         mask, distance = env.check(X[:, self._range_cols])
         if distance is not None:  # some sample left the envelope: flag it, widen its intervals
             flags |= mask.any(axis=1).astype(np.int64) * FLAG_OUT_OF_RANGE

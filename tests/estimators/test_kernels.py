@@ -9,7 +9,7 @@ import pytest
 
 from service.bundles.load import load_bundle
 from service.estimators import kernels
-from service.estimators.base import JointInputs
+from service.estimators.base import FLAG_NEAR_SINGULAR, FLAG_OUT_OF_RANGE, JointInputs
 from service.estimators.contact import ContactSpec, FlangeSVD
 
 MODELS = Path(__file__).resolve().parents[2] / "models" / "iiwa7"
@@ -77,7 +77,7 @@ def test_fast_path_equals_the_numpy_reference(version, near_singular):
                            for f in JointInputs.__dataclass_fields__})
     want = ref_session.step(batch)
     learned = fast_bundle.manifest.kind == "static-dnn"
-    for name in ("singular_values", "weak_directions", "tau_ext", "dynamics_ignored"):
+    for name in ("singular_values", "weak_directions", "tau_ext", "dynamics_ignored", "out_of_range"):
         got = [getattr(a, name) for a in fast]
         if got[0] is None:
             assert getattr(want, name) is None, name
@@ -88,7 +88,9 @@ def test_fast_path_equals_the_numpy_reference(version, near_singular):
     _close(np.concatenate([a.sigma for a in fast]), want.sigma, 1e-12, "sigma")
     assert np.array_equal(np.concatenate([a.flags for a in fast]), want.flags), "flags"
     if near_singular:
-        assert want.flags.any()  # the poses do reach the near-singular flag
+        assert (want.flags & FLAG_NEAR_SINGULAR).any()  # the poses do reach the near-singular flag
+    if learned:  # and the envelope's flag and widened intervals are exercised
+        assert (want.flags & FLAG_OUT_OF_RANGE).any()
     for i, a in enumerate(fast):
         assert isinstance(a.flange_svd, FlangeSVD)
         got = contact.answer(a, inputs[i].q)  # from the estimate's own Jacobian SVD, compiled arithmetic

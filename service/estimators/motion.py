@@ -236,6 +236,9 @@ class InertiaCompensated(Estimator):
         self.inertial = InertialTorque(static.robot)
         #: Per-joint bound of |qd_k - qd_{k-1}| / dt beyond which the stream jumped (rad/s², m/s²).
         self.jump_limit = self.settings.jump_factor * np.asarray(static.robot.velocity_limit, dtype=float)
+        friction = self.settings.friction
+        self._fc = None if friction is None else np.asarray(friction.fc)
+        self._fv = None if friction is None else np.asarray(friction.fv)
 
     def __getattr__(self, name: str) -> Any:  # name, gravity, intervals, physics...: the static estimator's
         if name == "static":
@@ -257,8 +260,9 @@ class InertiaCompensated(Estimator):
         tau = inputs.joint_torque(self.robot, self.kind)
         fields = dict(inputs.__dict__)
         tau_model = self.inertial(inputs.q, inputs.qd, qdd)
-        if self.settings.friction is not None:
-            tau_model += self.settings.friction.torque(inputs.qd)
+        friction = self.settings.friction
+        if friction is not None:  # JointFriction.torque with its coefficients as arrays once (the same numbers)
+            tau_model += self._fc * np.tanh(inputs.qd / friction.v_smooth) + self._fv * inputs.qd
         fields["tau"] = tau - tau_model
         fields["cur"] = None
         out = object.__new__(JointInputs)
@@ -293,6 +297,8 @@ class InertiaCompensatedSession(EstimatorSession):
         assert qd is not None
         est, st = self.est, self.est.settings
         k, n = qd.shape
+        if k == 1:
+            return self._acceleration_one(qd[0], None if inputs.t is None else float(inputs.t[0]))
         out = np.empty_like(qd)
         prev_qd, prev_t, acc = self.prev_qd, self.prev_t, self.qdd
         t = inputs.t
@@ -320,6 +326,32 @@ class InertiaCompensatedSession(EstimatorSession):
             prev_qd, prev_t = qd[i], t_i
         self.prev_qd, self.prev_t = (None if prev_qd is None else prev_qd.copy()), prev_t
         self.qdd = None if acc is None else np.array(acc, copy=True)
+        return out
+
+    def _acceleration_one(self, qd: np.ndarray, t_i: float | None) -> np.ndarray:
+        """`acceleration` of one sample (qd [n], t_i s or None): the same operations, [1, n]."""
+        est, st = self.est, self.est.settings
+        prev_qd, prev_t, acc = self.prev_qd, self.prev_t, self.qdd
+        dt = st.dt if (t_i is None or prev_t is None) else t_i - prev_t
+        raw = None
+        if prev_qd is not None:
+            diff = qd - prev_qd
+            if not (dt <= 0 or bool(np.any(np.abs(diff) > est.jump_limit * dt))):  # else a discontinuity
+                raw = diff / dt
+        out = np.empty((1, qd.shape[0]))
+        if raw is None:
+            out[0] = 0.0 if acc is None else acc
+            self.restart = True
+        else:
+            if acc is None or self.restart or st.accel_filter_s == 0:
+                acc = raw
+            else:
+                alpha = 1.0 - math.exp(-dt / st.accel_filter_s)
+                acc = acc + alpha * (raw - acc)
+            out[0] = acc
+            self.restart = False
+        self.prev_qd, self.prev_t = qd.copy(), t_i
+        self.qdd = acc  # a fresh array (never written in place), or the previous one
         return out
 
     def step(self, inputs: JointInputs) -> WrenchEstimate:

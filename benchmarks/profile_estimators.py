@@ -2,6 +2,7 @@
 
     python benchmarks/profile_estimators.py [--bundles iiwa7/pfem-1,...] [--n 3000] [--top 12] [--no-profile]
     python benchmarks/profile_estimators.py --baseline DIR [--rounds 2] [--record]
+    python benchmarks/profile_estimators.py --session --bundles iiwa7/pfem-1,iiwa7/static-dnn-2 [--baseline DIR]
 
 For each bundle (default: iiwa7 pfem-1, dls-1, static-dnn-1 and heavy6 residual-1) it builds the estimator from
 models/, feeds it 1-sample JointInputs the way the streaming layer does (already validated arrays, one session per
@@ -14,6 +15,8 @@ stream), and reports:
 `--baseline DIR` compares with another copy of the code (e.g. `git archive` of the commit before a change, with
 this script copied in): each round times the baseline, then this tree, in child processes, alternating, so both
 see the same machine load; `--record` writes that comparison to RESULTS.md (section `estimator-step`).
+`--session` times the whole per-sample path of a stream instead (`StreamSession.sample`: checks, estimate, contact
+stage, answer checks and the answer dict), back-to-back and paced at 1 kHz, with a cProfile of it.
 bench_service.py records the service figures.
 """
 
@@ -115,6 +118,64 @@ def measure_bundle(path: Path, n: int) -> tuple[dict, object, list]:
     return info, step, inputs
 
 
+def stream_session(path: Path):
+    """A StreamSession (service.api.session) on the bundle at `path`, hello channels q, qd, tau at 1 kHz."""
+    from service.api.session import StreamSession
+    from service.api.settings import Settings
+    from service.api.state import ServiceState
+    from service.bundles.registry import Registry
+
+    state = ServiceState(Settings(preload=False), Registry(path.parent.parent, None))
+    hello = {"type": "hello", "version": path.name, "rate_hz": 1000, "channels": ["q", "qd", "tau"]}
+    return StreamSession(state, path.parent.name, hello, "bench")
+
+
+def session_messages(robot, n: int, seed: int = 3) -> list[dict]:
+    """n decoded sample frames (seq, t, q, qd, tau lists) as the WebSocket layer hands them to `sample`."""
+    rng = np.random.default_rng(seed)
+    q = robot.random_configurations(n, rng, margin=0.1)
+    qd = rng.normal(scale=0.3, size=q.shape)
+    tau = rng.normal(scale=2.0, size=q.shape)
+    return [{"seq": i, "t": i * 1e-3, "q": q[i].tolist(), "qd": qd[i].tolist(), "tau": tau[i].tolist()}
+            for i in range(n)]
+
+
+def measure_session(path: Path, n: int, paced_n: int = 1000) -> dict:
+    """`StreamSession.sample` per sample: back-to-back (least thread-CPU µs per call over 5 passes, wall median)
+    and paced at 1 kHz (the wall time of each call, the loop sleeping to the next millisecond between calls)."""
+    sess = stream_session(path)
+    msgs = session_messages(sess.bundle.robot, n)
+    for m in msgs[:300]:  # warm-up
+        sess.sample(m, time.perf_counter())
+    cpu = float("inf")
+    for _ in range(5):
+        t = time.thread_time()
+        for m in msgs:
+            sess.sample(m, 0.0)
+        cpu = min(cpu, (time.thread_time() - t) / n * 1e6)
+    wall = np.empty(n)
+    for i, m in enumerate(msgs):
+        t = time.perf_counter()
+        sess.sample(m, t)
+        wall[i] = time.perf_counter() - t
+    paced = np.empty(paced_n)
+    cpu_paced = 0.0
+    next_t = time.perf_counter()
+    for i in range(paced_n):
+        next_t += 1e-3
+        c, t = time.thread_time(), time.perf_counter()
+        sess.sample(msgs[i % n], t)
+        paced[i] = time.perf_counter() - t
+        cpu_paced += time.thread_time() - c
+        delay = next_t - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+    sess.close()
+    return {"session_cpu_us": cpu, "session_median_us": float(np.median(wall)) * 1e6,
+            "paced_median_us": float(np.median(paced)) * 1e6, "paced_p99_us": float(np.percentile(paced, 99)) * 1e6,
+            "paced_cpu_us": cpu_paced / paced_n * 1e6}
+
+
 def profile_bundle(path: Path, n: int, top: int, profile: bool) -> str:
     info, step, inputs = measure_bundle(path, n)
     lines = [f"## {path.parent.name}/{path.name} ({info['kind']}, {info['estimator']})",
@@ -136,11 +197,31 @@ def profile_bundle(path: Path, n: int, top: int, profile: bool) -> str:
     return "\n".join(lines)
 
 
+def profile_session(path: Path, n: int, top: int) -> str:
+    """cProfile of n `StreamSession.sample` calls, sorted by own time."""
+    sess = stream_session(path)
+    msgs = session_messages(sess.bundle.robot, n)
+    for m in msgs[:300]:
+        sess.sample(m, 0.0)
+    prof = cProfile.Profile()
+    prof.enable()
+    for m in msgs:
+        sess.sample(m, 0.0)
+    prof.disable()
+    sess.close()
+    buf = io.StringIO()
+    pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(top)
+    text = buf.getvalue()
+    head = f"cProfile of {n} StreamSession.sample calls ({path.parent.name}/{path.name}):\n"
+    return head + text[text.find("ncalls"):]
+
+
 def child_run(tree: Path, args: argparse.Namespace) -> dict:
     """This script's --json timings of the code in `tree` (a child process importing `service` from there)."""
     with tempfile.NamedTemporaryFile(suffix=".json") as tmp:
         cmd = [sys.executable, str(tree / "benchmarks" / "profile_estimators.py"), "--json", tmp.name, "--bundles",
-               args.bundles, "--models", str(Path(args.models).resolve()), "--n", str(args.n)]
+               args.bundles, "--models", str(Path(args.models).resolve()), "--n", str(args.n),
+               *(["--session"] if args.session else [])]
         res = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
         if res.returncode != 0:
             raise RuntimeError(f"timing {tree} failed: {res.stderr[-2000:]}")
@@ -161,6 +242,8 @@ def compare(args: argparse.Namespace) -> str:
                 raise RuntimeError(f"the child imported service from {out['service']}, not from {tree}")
             runs[label].append(out)
     loads.append(os.getloadavg()[0])
+    if args.session:
+        return _session_table(args, runs, loads)
     lines = [f"Single-sample step of each shipped bundle's estimator as a stream session calls it (1-sample "
              f"JointInputs, already validated), least thread-CPU µs per step over 5 passes of {args.n} poses, and "
              f"wall-clock median / p99 of single steps; batch: `estimate` on 20,000 samples, one core, samples per "
@@ -186,6 +269,28 @@ def compare(args: argparse.Namespace) -> str:
     return "\n".join(lines)
 
 
+def _session_table(args: argparse.Namespace, runs: dict[str, list[dict]], loads: list[float]) -> str:
+    lines = [f"`StreamSession.sample` per streamed sample (iiwa7, hello channels q, qd, tau; the answer dict with the "
+             f"contact-model stage and the answer checks, no JSON encoding, no transport): back-to-back = least "
+             f"thread-CPU µs per call over 5 passes of {args.n} samples and the wall median of single calls; paced = "
+             f"1,000 calls at 1 kHz (the loop sleeps to the next millisecond), wall median / p99 of a call and its "
+             f"mean thread-CPU µs. Baseline: {args.baseline_label}; after: this tree. {args.rounds} rounds, baseline "
+             f"and after alternating in child processes (each cell: the per-round values, best first). Load average "
+             f"(1 min) during the runs: {min(loads):.1f} to {max(loads):.1f} on {os.cpu_count()} cores.",
+             "",
+             "| bundle | back-to-back CPU µs before | after | wall median µs before | after | paced median µs before "
+             "| after | paced p99 µs before | after | paced CPU µs before | after |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name in args.bundles.split(","):
+        row = [name]
+        for key in ("session_cpu_us", "session_median_us", "paced_median_us", "paced_p99_us", "paced_cpu_us"):
+            for label in ("baseline", "this"):
+                values = sorted(run["bundles"][name][key] for run in runs[label])
+                row.append(" / ".join(f"{v:.0f}" for v in values))
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--bundles", default=DEFAULT, help=f"robot/version list under models/ (default {DEFAULT})")
@@ -199,18 +304,26 @@ def main() -> None:
                         help="what the baseline is, for the report (e.g. 'commit 0db52dd')")
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--record", action="store_true", help="with --baseline: write RESULTS.md section")
+    parser.add_argument("--session", action="store_true",
+                        help="time StreamSession.sample (the whole per-sample path of a stream), back-to-back and "
+                             "paced at 1 kHz, instead of the estimator step")
     args = parser.parse_args()
     if args.json:
         import service
 
         out = {"service": str(Path(service.__file__).resolve().parent), "bundles": {}}
         for name in args.bundles.split(","):
-            out["bundles"][name] = measure_bundle(Path(args.models) / name, args.n)[0]
+            if args.session:
+                out["bundles"][name] = measure_session(Path(args.models) / name, args.n)
+            else:
+                out["bundles"][name] = measure_bundle(Path(args.models) / name, args.n)[0]
         Path(args.json).write_text(json.dumps(out))
         return
     if args.baseline:
         body = compare(args)
         print(body)
+        if args.record and args.session:
+            parser.error("--record rewrites the estimator-step table; paste the --session table by hand")
         if args.record:
             sys.path.insert(0, str(ROOT / "benchmarks"))
             from results import command_line, write_section
@@ -219,6 +332,12 @@ def main() -> None:
                           command_line(), body)
         return
     print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} on {os.cpu_count()} cores", flush=True)
+    if args.session:
+        for name in args.bundles.split(","):
+            print(name, {k: round(v, 1) for k, v in measure_session(Path(args.models) / name, args.n).items()})
+            if not args.no_profile:
+                print(profile_session(Path(args.models) / name, args.n, args.top), flush=True)
+        return
     for name in args.bundles.split(","):
         print(profile_bundle(Path(args.models) / name, args.n, args.top, not args.no_profile), flush=True)
         print(flush=True)

@@ -3,7 +3,8 @@
 Routes are under /v1 (OpenAPI at /docs); `/healthz`, `/readyz` and `/metrics` beside them; the WebSocket
 stream at /v1/robots/{robot}/stream; gRPC (when `settings.grpc_port` is set) and the lean WebSocket stream
 (`settings.stream_port`, service.api.leanws) each on its own port, started in the app's lifespan on the same
-event loop. One exception handler turns every `WrenchError` into
+event loop. Small estimate requests are answered before the routing (service.api.fastpath: the same answers
+and errors). One exception handler turns every `WrenchError` into
 `{"error": reason, "detail": message}` with the error's HTTP status; anything unexpected becomes a 500 with no
 traceback in the answer (it goes to the server log).
 """
@@ -126,6 +127,9 @@ def create_app(settings: Settings | None = None, registry: Any = None) -> FastAP
         return _error(500, "internal", "internal error; it is logged on the server")
 
     app.include_router(build_router(state))
+    from service.api.fastpath import EstimateFastPath  # small estimate requests before the routing
+
+    app.add_middleware(EstimateFastPath, state=state)
     from service.api.console import build_console_router  # the /ui commissioning console (docs/console.md)
     app.include_router(build_console_router(state))
     app.router.routes.append(WebSocketRoute("/v1/robots/{robot}/stream", StreamEndpoint(state)))

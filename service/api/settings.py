@@ -71,6 +71,10 @@ class Settings(BaseSettings):
         default=None, description="port of the lean WebSocket stream (service.api.leanws: the same "
                                   "/v1/robots/{robot}/stream protocol at a lower cost per sample; None: not served)")
     stream_host: str = Field(default="127.0.0.1", description="bind address of the lean WebSocket stream")
+    http_fast_path: bool = Field(
+        default=True, description="answer small estimate requests (POST /v1/robots/{robot}/wrench) in a raw ASGI "
+                                  "middleware, before FastAPI's routing (service.api.fastpath); the same answers "
+                                  "and errors")
     naive_stream: bool = Field(
         default=False, description="also serve /stream-naive (pydantic per message; benchmarks only)")
     # --- parsing caps (service.api.codec.ParseLimits): checked while or right after decoding ---------------------

@@ -232,8 +232,10 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
         "verdict": verdict,
         "notes": prep.notes + [
             "noise, quantisation, current ripple and commutation are not candidates: the first two are the sensor "
-            "floor (zero-mean, random); the last two (and gear-mesh ripple) are periodic in the motor angle, which "
-            "the diagnosis has no model of: where they matter they stay in the remainder, reported as unexplained",
+            "floor (zero-mean, random); the last two are periodic in the motor's electrical angle, which the "
+            "diagnosis has no model of: where they matter they stay in the remainder, reported as unexplained. A "
+            "gear ripple periodic in the joint angle (joint side, or motor side where the description states the "
+            "gear ratios) is a candidate (gear_ripple)",
         ],
         "timing_s": timings | {"total": round(time.perf_counter() - t_start, 3)},
     }
@@ -329,7 +331,7 @@ def _describe(t: Term, sel: Selection, prep: Prepared) -> dict[str, Any]:
         for samples in (boot, post):
             vals = np.array([s.get(key, 0.0) for s in samples], dtype=float)
             vals = vals[np.isfinite(vals)]
-            if key == "azimuth_deg":  # an angle: spread about the estimate, wrapped
+            if key == "azimuth_deg" or key.startswith("phase_deg_j"):  # an angle: spread about the estimate, wrapped
                 vals = value + (vals - value + 180.0) % 360.0 - 180.0
             if len(vals) > 1:
                 spreads.append((float(vals.std()), vals))
@@ -354,6 +356,13 @@ def _describe(t: Term, sel: Selection, prep: Prepared) -> dict[str, Any]:
                     if np.isfinite(rel) else [float("nan"), float("nan")]
                 p["identified"] = bool(np.isfinite(rel) and rel <= 0.05)
                 p["note"] = "grid search with parabolic refinement; std from the fit's curvature"
+    if t.cand.name == "gear_ripple":
+        for p in params:
+            if p["key"].startswith("cycles_per_rev_j"):
+                p["note"] = ("the best-fitting value of a discrete grid of periods (see the candidate's notes): "
+                             "its interval is that grid value")
+            elif p["key"].startswith("phase_deg_j"):
+                p["note"] = "phase of A sin(z q + phi), degrees; interval about the estimate, wrapped"
     if t.cand.name == "base_tilt":
         deg = next(p for p in params if p["key"] == "deg")
         az = next(p for p in params if p["key"] == "azimuth_deg")

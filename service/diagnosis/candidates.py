@@ -22,11 +22,13 @@ constant, a Dahl presliding distance) are chosen on a grid. Linearisations are a
 | sensor_gain | nominal channel | gain - 1 |
 | current_constant | nominal current (motor-current robots) | 1/((1+kt)(1+gear)) - 1 |
 | drift | 1 - exp(-(t - t0)/T), T on a grid | A |
+| gear_ripple | sin(z q_k), cos(z q_k), z on a grid of the periods the recording shows (`ripple`) | A cos φ, A sin φ |
 
 Every coefficient has a plausible scale (from the ranges the effect library documents for its random draws): it
 sets a weak ridge prior (3 scales) and the identifiability test (posterior std below 5 % of the scale).
 Noise, quantisation, current ripple and commutation are not candidates: they are the sensor floor (zero-mean,
-random) or effects the library does not model (see the report's notes).
+random) or effects the library does not model (see the report's notes). A gear ripple periodic in the joint angle
+is (`gear_ripple`, see `service.diagnosis.ripple`), at the periods the recording resolves.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ import numpy as np
 import pinocchio as pin
 
 from service.diagnosis.data import Prepared, time_derivative, twin_robot
+from service.diagnosis.ripple import gear_ripple
 from service.sim.effects.base import Effect
 from service.sim.effects.drive import CurrentConstant
 from service.sim.effects.encoder import ARCMIN, Backlash, Elasticity, ZeroOffset, play_operator
@@ -60,7 +63,7 @@ PLAY_HALF_WIDTH = 1.0 * ARCMIN  # shape of the play column (its coefficient scal
 #: Candidates selected joint by joint: each coefficient acts on its own joint's channel (backlash's play column,
 #: dtau/dq_k times the lead, reaches the other joints too, but belongs to joint k).
 OWN_JOINT = ("coulomb", "viscous", "stribeck", "load_friction", "backlash", "sensor_offset", "sensor_gain",
-             "current_constant", "drift")
+             "current_constant", "drift", "gear_ripple")
 #: Coefficient label prefixes that are physically >= 0: friction opposes motion, a stiffness is positive, play and
 #: hysteresis have a size (the Stribeck breakaway level is above the sliding one).
 NONNEG = {"coulomb": ("j", "held_"), "viscous": ("j",), "stribeck": ("fc_", "dfs_"), "load_friction": ("mu_", "tau_c_"),
@@ -386,6 +389,12 @@ def build_candidates(ctx: Context, pool: Pool) -> tuple[list[Candidate], list[Un
             lambda c, g: _per_joint_params("", 1.0 + c, 1.0)))
         off.append(Unavailable("current_constant", f"{robot.id} records joint torques, not motor currents"))
     cands.append(_drift(ctx, pool, rng_chan))
+    ripple = gear_ripple(ctx, pool, eff)
+    if ripple is not None:
+        cands.append(ripple)
+    else:
+        off.append(Unavailable("gear_ripple", "static recording: a few settled poses sample a torque periodic in "
+                                               "the joint angle too sparsely to tell it from the pose-to-pose spread"))
     for c in cands:
         if c.name in OWN_JOINT:
             c.coef_joint = np.array([int(lab.rsplit("j", 1)[1]) - 1 for lab in c.labels])

@@ -131,8 +131,10 @@ def _print_summary(d: dict) -> None:
 def selftest_cmd(
     cases: Annotated[int, typer.Option("--cases", help="library cases (random robot, scenario, 0-3 effects)")] = 50,
     seed: Annotated[int, typer.Option("--seed")] = 0,
-    out_of_library: Annotated[int | None, typer.Option("--out-of-library", help="gear-mesh ripple cases "
-                                                                                "(default cases // 5, >= 2)")] = None,
+    out_of_library: Annotated[int | None, typer.Option("--out-of-library", help="cases with a disturbance "
+                                                                                "periodic in time, outside the "
+                                                                                "effect library (default cases // 5, "
+                                                                                ">= 2)")] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="write every case and the summary as JSON")] = None,
     markdown: Annotated[Path | None, typer.Option("--markdown", help="write the tables as markdown")] = None,
     independent: Annotated[bool, typer.Option("--independent", help="score on the independent generator's cases "

@@ -39,6 +39,7 @@ CLASS_NAMES: dict[str, frozenset[str]] = {
     "link_inertial": frozenset({"mass_error"}),
     "sensor_gain": frozenset({"sensor_gain", "current_constant"}),
     "sensor_offset": frozenset({"sensor_offset"}),
+    "gear_ripple": frozenset({"gear_ripple"}),
 }
 #: Effects that act on the whole arm: one unit, matched by name.
 CROSS_JOINT = frozenset({"mass_error", "payload_error", "link_length", "base_tilt", "time_shift"})

@@ -3,9 +3,10 @@
 Each library case draws a robot, a scenario that suits it, and a hidden set of 0-3 effects from the candidate
 library with `Effect.random` parameters; the 'real' recording is simulated with them plus the sensor floor every
 real recording has (`noise` and `quantisation` at datasheet level, not scored). Each out-of-library case hides only
-a periodic gear-mesh torque ripple implemented here, outside the effect library: tau += A_k sin(z_k q_k + phi_k),
-z_k = 2 × the gear ratio (two tooth-mesh cycles per wave-generator turn of a harmonic drive; a ratio of 80-160
-when the robot states none), A_k 0.2-1 % of the channel range.
+a disturbance periodic in time, implemented here, outside the effect library: channel_k += A_k sin(2 pi f t + phi_k)
+(a nearby machine's vibration or electrical pick-up at one frequency f of 3-12 Hz), A_k 0.2-1 % of the channel
+range. Every candidate of the library is a function of the recorded state or a monotone drift; none is periodic in
+time (a gear ripple is periodic in the joint angle, and is a candidate).
 
 The diagnosis sees only the recording (its `effects` metadata is blanked). Scores, per case and pooled:
 - precision / recall of the effect names; matching is by equivalence class where the data cannot tell the names
@@ -67,27 +68,32 @@ ROBOT_SIZES = {("heavy6", "excitation"): 20, ("heavy6", "tool-gravity"): 1}
 
 
 @dataclass(frozen=True)
-class GearMeshRipple:
-    """Out-of-library perturbation: channel += amp_k sin(z_k q_k + phase_k) (not an `Effect`: the twin lacks it)."""
+class PeriodicDisturbance:
+    """Out-of-library perturbation: channel_k += amp_k sin(2 pi freq_hz t + phase_k) (not an `Effect`: no twin has it).
+
+    amp [n] in the channel's unit, freq_hz (Hz) the same on every joint, phase [n] (rad); t the recording's time (s).
+    Periodic in time, not in the joint angle: no candidate's columns follow it. An out-of-library perturbation is
+    anything with `signal(recording) -> [N, n]` added to the recorded channel.
+    """
 
     amp: np.ndarray
-    z: np.ndarray
+    freq_hz: float
     phase: np.ndarray
 
-    name = "gear_mesh_ripple"
+    name = "periodic_disturbance"
 
     @staticmethod
-    def random(robot: Robot, rng: np.random.Generator) -> GearMeshRipple:
-        gear = robot.sensing.gear_ratio
-        ratio = np.asarray(gear, float) if gear is not None else rng.uniform(80.0, 160.0, robot.dof)
-        return GearMeshRipple(amp=rng.uniform(0.002, 0.01, robot.dof) * channel_range(robot), z=2.0 * ratio,
-                              phase=rng.uniform(0, 2 * np.pi, robot.dof))
+    def random(robot: Robot, rng: np.random.Generator) -> PeriodicDisturbance:
+        return PeriodicDisturbance(amp=rng.uniform(0.002, 0.01, robot.dof) * channel_range(robot),
+                                   freq_hz=float(rng.uniform(3.0, 12.0)), phase=rng.uniform(0, 2 * np.pi, robot.dof))
 
-    def signal(self, q: np.ndarray) -> np.ndarray:
-        return self.amp * np.sin(self.z * q + self.phase)
+    def signal(self, rec: Recording) -> np.ndarray:
+        """The disturbance [N, n] at the recording's times t [N] (s)."""
+        return self.amp * np.sin(2 * np.pi * self.freq_hz * np.asarray(rec.t, float)[:, None] + self.phase)
 
     def to_spec(self) -> str:
-        return "gear_mesh_ripple(" + ",".join(f"amp_j{k + 1}={a:.3g}" for k, a in enumerate(self.amp)) + ")"
+        return (f"periodic_disturbance(freq_hz={self.freq_hz:.3g},"
+                + ",".join(f"amp_j{k + 1}={a:.3g}" for k, a in enumerate(self.amp)) + ")")
 
 
 @dataclass
@@ -276,7 +282,7 @@ def draw_case(rng: np.random.Generator, out_of_library: bool,
     seed = int(rng.integers(0, 2**31 - 1))
     floor = _sensor_floor(robot, rng)
     if out_of_library:
-        hidden: list[Any] = [GearMeshRipple.random(robot, rng)]
+        hidden: list[Any] = [PeriodicDisturbance.random(robot, rng)]
     else:
         pool = [nm for nm in LIBRARY if EFFECTS[nm].sensing is None or robot.sensing_mode in EFFECTS[nm].sensing]
         k = int(rng.integers(0, 4))
@@ -293,9 +299,9 @@ def case_recording(draw: Draw) -> tuple[Recording, np.ndarray | None]:
     clean = _resim(real, robot, lib, seed, draw.n) if lib else None
     measured = _channel(real)
     if len(lib) != len(draw.hidden):
-        ripple = sum(h.signal(np.asarray(real.q)) for h in draw.hidden if not isinstance(h, Effect))
-        measured = measured + ripple
-        clean = (clean if clean is not None else _resim(real, robot, [], seed, draw.n)) + ripple
+        extra = sum(h.signal(real) for h in draw.hidden if not isinstance(h, Effect))
+        measured = measured + extra
+        clean = (clean if clean is not None else _resim(real, robot, [], seed, draw.n)) + extra
     return _with_channel(real, measured), clean
 
 
@@ -535,7 +541,7 @@ def _gain_truth(h: Effect, robot: Robot, found: str) -> dict[str, float]:
 def run_selftest(cases: int, seed: int, out_of_library: int | None = None, holdout: float = 0.3,
                  progress: Any = None, sizes: dict[str, tuple[int, tuple[str, ...] | None]] | None = None
                  ) -> dict[str, Any]:
-    """`cases` library cases and `out_of_library` (default cases // 5, at least 2) gear-mesh ripple cases.
+    """`cases` library cases and `out_of_library` (default cases // 5, at least 2) periodic-disturbance cases.
 
     sizes: scenarios and their sizes to draw from (default SCENARIO_SIZES, see `draw_case`).
     """

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from service.diagnosis.api import diagnose
-from service.diagnosis.selftest import GearMeshRipple
+from service.diagnosis.selftest import PeriodicDisturbance
 from service.recordings import Recording, load_recording, save_recording
 from service.robots import get_robot
 from service.sim.effects import parse_effects
@@ -76,10 +76,11 @@ def test_zero_effect_recording_names_nothing(iiwa7):
 
 
 def test_out_of_library_perturbation_is_unexplained(iiwa7):
+    """A disturbance periodic in time (no candidate is) is unexplained, and nothing is named for it."""
     rec = _excitation(iiwa7, NOISE, seed=6)
-    ripple = GearMeshRipple(amp=np.array([0.6, 0.8, 0.4, 0.4, 0.3, 0.1, 0.1]), z=np.full(7, 200.0),
-                            phase=np.linspace(0, 3, 7))
-    rec = dataclasses.replace(rec, tau=np.asarray(rec.tau) + ripple.signal(np.asarray(rec.q)), effects=None)
+    vib = PeriodicDisturbance(amp=np.array([0.6, 0.8, 0.4, 0.4, 0.3, 0.1, 0.1]), freq_hz=7.3,
+                              phase=np.linspace(0, 3, 7))
+    rec = dataclasses.replace(rec, tau=np.asarray(rec.tau) + vib.signal(rec), effects=None)
     report = diagnose(rec, iiwa7)
     assert report.named == []
     assert report.verdict == "unexplained"
@@ -295,13 +296,13 @@ def test_selftest_scores_static_friction_on_its_identifiable_part(iiwa7):
     assert noise_std(iiwa7, floor)[2] == pytest.approx(0.004)
 
 
-def test_library_effect_beside_an_out_of_library_ripple(iiwa7):
-    """A viscous friction the library has plus a gear-mesh ripple it lacks: viscous is named with its value, nothing
-    else is, and the ripple's joints stay unexplained."""
+def test_library_effect_beside_an_out_of_library_disturbance(iiwa7):
+    """A viscous friction the library has plus a disturbance periodic in time it lacks: viscous is named with its
+    value, nothing else is, and the disturbance's joints stay unexplained."""
     rec = _excitation(iiwa7, f"viscous(j3=2.0),{NOISE}", seed=12)
-    ripple = GearMeshRipple(amp=np.array([0.5, 0.7, 0.0, 0.4, 0.0, 0.0, 0.0]), z=np.full(7, 160.0),
-                            phase=np.linspace(0, 3, 7))
-    rec = dataclasses.replace(rec, tau=np.asarray(rec.tau) + ripple.signal(np.asarray(rec.q)), effects=None)
+    vib = PeriodicDisturbance(amp=np.array([0.5, 0.7, 0.0, 0.4, 0.0, 0.0, 0.0]), freq_hz=5.9,
+                              phase=np.linspace(0, 3, 7))
+    rec = dataclasses.replace(rec, tau=np.asarray(rec.tau) + vib.signal(rec), effects=None)
     report = diagnose(rec, iiwa7)
     assert report.named == ["viscous"]
     assert report.effect("viscous")["spec"].startswith("viscous(j3=")
@@ -311,14 +312,42 @@ def test_library_effect_beside_an_out_of_library_ripple(iiwa7):
     assert "j3" not in report.data["verdict"]["joints"]
 
 
+@dataclasses.dataclass(frozen=True)
+class _MotorMeshRipple:
+    """tau_k += amp_k sin(2 gear_k q_k + phase_k): two mesh cycles per motor turn (the selftest's earlier probe).
+
+    On heavy6's 50 Hz heavy-payload recording that period is past what the sample rate resolves, so the diagnosis
+    offers no gear ripple there: it stays outside the library.
+    """
+
+    amp: np.ndarray
+    z: np.ndarray
+    phase: np.ndarray
+
+    @staticmethod
+    def random(robot, rng):
+        from service.sim.effects.sensor import channel_range
+
+        gear = robot.sensing.gear_ratio
+        ratio = np.asarray(gear, float) if gear is not None else rng.uniform(80.0, 160.0, robot.dof)
+        return _MotorMeshRipple(amp=rng.uniform(0.002, 0.01, robot.dof) * channel_range(robot), z=2.0 * ratio,
+                                phase=rng.uniform(0, 2 * np.pi, robot.dof))
+
+    def signal(self, rec):
+        return self.amp * np.sin(self.z * np.asarray(rec.q) + self.phase)
+
+
 @pytest.mark.slow
 def test_heldout_confirmation_withdraws_projections_of_a_ripple(monkeypatch):
-    """heavy6 repeating one working trajectory with a gear-mesh ripple (selftest seed 2, out-of-library case 33):
-    friction, hysteresis, offset and viscous columns fit a few % of the ripple, significantly on the fitting blocks
-    because every repetition shows the same ripple; the held-out confirmation withdraws them."""
+    """heavy6 repeating one working trajectory with a motor-side mesh ripple its sample rate does not resolve
+    (selftest seed 2, out-of-library case 33, drawn with the mesh ripple as the out-of-library probe): friction,
+    hysteresis, offset and viscous columns fit a few % of the ripple, significantly on the fitting blocks because
+    every repetition shows the same ripple; the held-out confirmation withdraws them."""
     import service.diagnosis.api as api
+    import service.diagnosis.selftest as selftest
     from service.diagnosis.selftest import case_recording, draw_case
 
+    monkeypatch.setattr(selftest, "PeriodicDisturbance", _MotorMeshRipple)
     rng = np.random.default_rng([2, 2024])
     for _ in range(33):
         draw_case(rng, True)

@@ -1,0 +1,232 @@
+"""Gear ripple: a drive torque periodic in the joint angle, tau_k += A_k sin(z_k q_k + phi_k), as a candidate.
+
+A gear train does not transmit torque uniformly over a turn: tooth meshing, the flexspline and wave generator of a
+harmonic drive and the eccentricity of the output bearing add a torque periodic in the angle, z cycles per joint
+revolution. Joint-side ripple has a few cycles per joint turn (RIPPLE_JOINT_CYCLES); motor-side ripple (the wave
+generator's two flexings per motor turn, motor cogging) has the gear ratio times one or two (RIPPLE_MOTOR_MULTIPLES)
+cycles per joint turn, offered only where the robot's description states its gear ratios (`sensing.gear_ratio`).
+The plausible scale of each coefficient is RIPPLE_SCALE of the joint's effort limit, the order of the ripple commonly
+quoted for harmonic drives (0.5-3 % of the rated torque; no datasheet value of the robot is read): it sets the weak
+prior and the bound of 10 scales beyond which a fit is not physical (`plausible`).
+
+Columns, per joint k and cycles z (on a grid, one z per joint): sin(z q_k), cos(z q_k) in N·m (the joint's channel
+unit after the sensing factor), coefficients (a_k, b_k) with a sin + b cos = A sin(z q + phi), A = hypot(a, b)
+(N·m), phi = atan2(b, a) (rad).
+
+Which periods are offered, per joint (a pair (k, z) that fails gets zero columns and never wins):
+
+- the travel resolves the period: a sinusoid over a small part of a period is nearly a straight line in q_k, as a
+  spring's torque is. At least MIN_PERIODIC of the columns' energy must lie outside the span of the polynomials of
+  degree SMOOTH_DEGREE in q_k over the joint's recorded travel;
+- the sample rate resolves it: the ripple frequency z |qd_k| / 2 pi stays below half the Nyquist frequency on
+  RATE_QUANTILE of the moving rows (closer to Nyquist a sensor's anti-alias filter attenuates it, above it the
+  samples alias);
+- the recording shows it: the nominal residual of joint k, once the smooth torques that are not a ripple are
+  removed (`nuisance`: a straight line in q_k — a spring, tau = -k (q - q0), or an offset; a cubic in the nominal
+  torque tau_k — a sensor's gain, saturation or nonlinearity; sign(qd_k) and qd_k — friction), holds a component at
+  that period: F statistic of (sin, cos) >= SCREEN_F, and the period accounts for at least MIN_SHARE of what
+  remains. A sinusoid of few periods bends to any smooth curve; what is left after those curves is what only a
+  ripple explains. The forward selection then weighs the offered periods against every other candidate.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from service.diagnosis.candidates import Candidate, Context, Pool
+
+#: Joint-side cycles per joint revolution offered.
+RIPPLE_JOINT_CYCLES = (1, 2, 3, 4, 5, 6, 7, 8)
+#: Motor-side cycles per motor revolution (times the gear ratio: cycles per joint revolution).
+RIPPLE_MOTOR_MULTIPLES = (1, 2)
+#: Plausible size of each coefficient: this fraction of the joint's effort limit (0.5-3 % of rated is typical).
+RIPPLE_SCALE = 0.01
+#: Degree of the polynomial in q_k whose span counts as "smooth over the travel".
+SMOOTH_DEGREE = 1
+#: Least share of a column's energy outside the smooth span for the period to count as resolved.
+MIN_PERIODIC = 0.05
+#: Least F statistic (2 and R - 2 - nuisance columns degrees of freedom) of the period in the detrended residual.
+SCREEN_F = 30.0
+#: Least share of the detrended residual of the joint the period must explain (a ripple dominates what is left).
+MIN_SHARE = 0.5
+#: Share of the moving rows on which the ripple frequency must stay below half the Nyquist frequency.
+RATE_QUANTILE = 0.95
+#: Joint speed (rad/s) below which a row counts as at rest for the rate check.
+MOVING_RAD_S = 1e-3
+
+
+def cycle_grid(gear_ratio: np.ndarray | None, n: int) -> np.ndarray:
+    """Cycles per joint revolution offered per joint [n, G], ascending (the same G for every joint).
+
+    Motor-side values come only with stated gear ratios above the joint-side grid (a ratio that small would
+    duplicate a joint-side period).
+    """
+    joint_side = np.asarray(RIPPLE_JOINT_CYCLES, float)
+    if gear_ratio is not None:
+        g = np.abs(np.asarray(gear_ratio, float))
+        if len(g) == n and np.all(g > joint_side.max()):
+            motor = np.outer(g, np.asarray(RIPPLE_MOTOR_MULTIPLES, float))
+            return np.concatenate([np.tile(joint_side, (n, 1)), motor], axis=1)
+    return np.tile(joint_side, (n, 1))
+
+
+def smooth_basis(q: np.ndarray) -> np.ndarray:
+    """Orthonormal basis [R, SMOOTH_DEGREE + 1] of the polynomials of degree <= SMOOTH_DEGREE in q over its travel."""
+    lo, hi = float(np.min(q)), float(np.max(q))
+    x = (2.0 * q - (lo + hi)) / max(hi - lo, 1e-12)
+    V = np.polynomial.legendre.legvander(x, SMOOTH_DEGREE)
+    Q, _ = np.linalg.qr(V)
+    return Q
+
+
+def periodic_part(values: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """values [R, m] with their projection on the smooth basis removed."""
+    return values - basis @ (basis.T @ values)
+
+
+def nuisance(q: np.ndarray, tau: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    """Orthonormal basis [R, m] of the smooth torques that are not a ripple, at one joint.
+
+    Polynomials of degree SMOOTH_DEGREE in q (rad) over its travel, a cubic in the nominal torque tau (N·m),
+    tanh(qd / V_SMOOTH) and qd (rad/s). Columns that vanish (a joint at rest, a torque that never changes) drop out.
+    """
+    from service.sim.effects.friction import V_SMOOTH
+
+    cols = [smooth_basis(q)]
+    if np.ptp(tau) > 0:
+        t = (tau - np.mean(tau)) / np.std(tau)
+        cols.append(np.stack([t, t**2, t**3], axis=1))
+    if np.ptp(qd) > 0:
+        cols.append(np.stack([np.tanh(qd / V_SMOOTH), qd / max(float(np.std(qd)), 1e-12)], axis=1))
+    V = np.concatenate(cols, axis=1)
+    U, sv, _ = np.linalg.svd(V, full_matrices=False)
+    return U[:, sv > 1e-9 * sv[0]]
+
+
+def screen(residual: np.ndarray, sc: np.ndarray, basis: np.ndarray) -> tuple[float, float]:
+    """(F statistic, share of the residual explained) of the columns sc [R, 2] in the residual [R].
+
+    Both with their projection on `basis` removed.
+    """
+    r = periodic_part(residual[:, None], basis)[:, 0]
+    X = periodic_part(sc, basis)
+    if not np.any(X) or not np.any(r):
+        return 0.0, 0.0
+    beta = np.linalg.lstsq(X, r, rcond=None)[0]
+    fit = X @ beta
+    dof = max(len(r) - basis.shape[1] - X.shape[1], 1)
+    ess = float(np.sum(fit**2))
+    rss = float(np.sum((r - fit) ** 2))
+    return ess / X.shape[1] / max(rss / dof, 1e-300), ess / max(float(np.sum(r**2)), 1e-300)
+
+
+def rate_ok(z: float, qd: np.ndarray, rate_hz: float) -> bool:
+    """Whether z |qd| / 2 pi (Hz) stays below half the Nyquist frequency on RATE_QUANTILE of the moving rows."""
+    speed = np.abs(qd[np.abs(qd) > MOVING_RAD_S])
+    if len(speed) == 0 or rate_hz <= 0:
+        return False
+    f = z * float(np.quantile(speed, RATE_QUANTILE)) / (2.0 * np.pi)
+    return f <= 0.25 * rate_hz
+
+
+def sample_rate(t: np.ndarray) -> float:
+    dt = np.diff(np.asarray(t, float))
+    dt = dt[dt > 0]
+    return float(1.0 / np.median(dt)) if len(dt) else 0.0
+
+
+def _snap(values: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """The grid value of each joint nearest (in log) to `values` [n].
+
+    The selection refines grid values between points; cycles per revolution are discrete.
+    """
+    v = np.asarray(values, float).reshape(-1)
+    logs = np.log(grid)
+    return np.array([grid[k, int(np.argmin(np.abs(logs[k] - np.log(max(v[k], 1e-12)))))] for k in range(len(v))])
+
+
+def ripple_params(coef: np.ndarray, cycles: np.ndarray) -> dict[str, float]:
+    """amplitude_jK (N·m), cycles_per_rev_jK, phase_deg_jK (deg in [0, 360)) of the joints with a coefficient."""
+    n = len(cycles)
+    a, b = np.asarray(coef[:n], float), np.asarray(coef[n:], float)
+    out: dict[str, float] = {}
+    for k in range(n):
+        if a[k] == 0.0 and b[k] == 0.0:
+            continue
+        out[f"amplitude_j{k + 1}"] = float(np.hypot(a[k], b[k]))
+        out[f"cycles_per_rev_j{k + 1}"] = float(cycles[k])
+        out[f"phase_deg_j{k + 1}"] = float(np.rad2deg(np.arctan2(b[k], a[k])) % 360.0)
+    return out
+
+
+def gear_ripple(ctx: Context, pool: Pool, eff: np.ndarray) -> Candidate | None:
+    """The gear_ripple candidate (None when the recording is static: no travel, no ripple to tell)."""
+    from service.diagnosis.candidates import Candidate
+
+    prep = ctx.prep
+    if prep.static:
+        return None
+    n = prep.dof
+    grid = cycle_grid(prep.robot.sensing.gear_ratio, n)
+    G = grid.shape[1]
+    rate = sample_rate(prep.t)
+    resolved = np.zeros((n, G), dtype=bool)
+    ids_a = np.zeros((n, G), dtype=int)
+    ids_b = np.zeros((n, G), dtype=int)
+    prismatic = np.asarray(prep.robot.is_prismatic, bool)
+    residual = ctx.tau_meas - ctx.tau  # torque units, fit rows
+    for k in range(n):
+        qk = ctx.q[:, k]
+        basis = smooth_basis(qk)
+        smooth = nuisance(qk, ctx.tau[:, k], ctx.qd[:, k])
+        for gi in range(G):
+            z = float(grid[k, gi])
+            sc = np.stack([np.sin(z * qk), np.cos(z * qk)], axis=1)
+            per = periodic_part(sc, basis)
+            energy = np.sum(sc**2, axis=0)
+            share = np.sum(per**2, axis=0) / np.maximum(energy, 1e-300)
+            ok = not prismatic[k] and bool(np.all(share >= MIN_PERIODIC)) and rate_ok(z, prep.qd[:, k], rate)
+            if ok:
+                f_stat, explained = screen(residual[:, k], sc, smooth)
+                ok = f_stat >= SCREEN_F and explained >= MIN_SHARE
+            resolved[k, gi] = ok
+            cols = sc if ok else np.zeros_like(sc)
+            ids_a[k, gi] = pool.add_joint(k, cols[:, 0])
+            ids_b[k, gi] = pool.add_joint(k, cols[:, 1])
+    ctx.full_rows["ripple_resolved"] = resolved
+
+    def columns(choice: Any) -> list[int]:
+        ch = np.asarray(choice, int)
+        return [int(ids_a[k, ch[k]]) for k in range(n)] + [int(ids_b[k, ch[k]]) for k in range(n)]
+
+    factor = np.asarray(prep.factor, float)
+
+    def direct(coef: np.ndarray, gridvals: Any) -> np.ndarray:
+        z = _snap(gridvals, grid)
+        a, b = coef[:n], coef[n:]
+        ang = prep.q * z[None, :]
+        return (a[None, :] * np.sin(ang) + b[None, :] * np.cos(ang)) / factor[None, :]
+
+    def params(coef: np.ndarray, gridvals: Any) -> dict[str, float]:
+        return ripple_params(coef, _snap(gridvals, grid))
+
+    def spec(coef: np.ndarray, gridvals: Any) -> str:
+        p = params(coef, gridvals)
+        return "gear_ripple(" + ",".join(f"{k}={v:.4g}" for k, v in p.items()) + ")"
+
+    offered = {f"j{k + 1}": [float(z) for z, ok in zip(grid[k], resolved[k], strict=True) if ok] for k in range(n)}
+    notes = ["tau_k += A sin(z q_k + phi): z cycles per joint revolution on a discrete grid (joint side "
+             f"{', '.join(str(c) for c in RIPPLE_JOINT_CYCLES)}"
+             + (", motor side the gear ratio x " + "/".join(str(m) for m in RIPPLE_MOTOR_MULTIPLES)
+                if G > len(RIPPLE_JOINT_CYCLES) else ", motor side not offered: the description states no gear "
+                                                     "ratios")
+             + "). Periods offered (resolved by the travel and the sample rate, and present in the residual beside "
+               "the smooth torques that are not a ripple), per joint: "
+             + "; ".join(f"{j}: {', '.join(f'{z:g}' for z in zs) or 'none'}" for j, zs in offered.items())]
+    labels = [f"a_j{k + 1}" for k in range(n)] + [f"b_j{k + 1}" for k in range(n)]
+    return Candidate("gear_ripple", labels, np.concatenate([RIPPLE_SCALE * eff, RIPPLE_SCALE * eff]), columns,
+                     lambda c, g: None, params, grid=("joint", grid), grid_label="", direct=direct, spec=spec,
+                     notes=notes)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import os
+import tempfile
 import threading
 from typing import Any
 
@@ -50,11 +51,18 @@ def _build() -> Any:
         return False
     try:
         return _compile(numba, cache=True)
-    except Exception:  # noqa: BLE001 - e.g. no writable cache directory: compile in memory, else numpy
+    except Exception:  # noqa: BLE001 - no writable cache beside the package or in the home directory
+        pass
+    if not numba.config.CACHE_DIR:  # a read-only image: the temporary directory (the deployment's /tmp volume)
+        numba.config.CACHE_DIR = os.path.join(tempfile.gettempdir(), "wrench-numba")
         try:
-            return _compile(numba, cache=False)
-        except Exception:  # noqa: BLE001 - a numba that cannot compile these: the numpy reference serves
-            return False
+            return _compile(numba, cache=True)
+        except Exception:  # noqa: BLE001
+            pass
+    try:
+        return _compile(numba, cache=False)  # in memory: a few seconds at every start
+    except Exception:  # noqa: BLE001 - a numba that cannot compile these: the numpy reference serves
+        return False
 
 
 def _compile(numba: Any, cache: bool) -> _Kernels:

@@ -41,6 +41,12 @@ from service.api.ws import StreamEndpoint, origin_checked
 log = logging.getLogger("wrench.api")
 
 TRANSPORT = "websocket-lean"
+#: Messages read ahead of the session before the socket stops being read (TCP pushes back on the client), until
+#: the session has taken them all: the inbox stays bounded whatever the client sends (uvicorn pauses likewise).
+READ_AHEAD = 32
+#: Seconds a closing connection waits for the client's close frame before its socket is closed anyway (closing it
+#: at once could reset the connection before the client has read the close frame and its reason).
+CLOSE_TIMEOUT_S = 5.0
 _PREFIX, _SUFFIX = b"/v1/robots/", b"/stream"
 _TEXT, _BINARY, _CONTINUATION, _CLOSE = WSMsgType.TEXT, WSMsgType.BINARY, WSMsgType.CONTINUATION, WSMsgType.CLOSE
 
@@ -86,6 +92,8 @@ class _Connection(WSListener):  # type: ignore[misc]
         self.ended: dict[str, Any] | None = None  # the disconnect message, once the connection is over for us
         self.close_sent = False
         self.gone = False  # the socket is closed
+        self.read_paused = False
+        self.close_timer: asyncio.TimerHandle | None = None
         self.parts: list[bytes] | None = None  # a fragmented message being gathered
         self.parts_text = False
         self.parts_size = 0
@@ -105,7 +113,10 @@ class _Connection(WSListener):  # type: ignore[misc]
             if self.parts is not None:
                 self._fail(WSCloseCode.PROTOCOL_ERROR, "a new message began before the fragmented one ended")
             elif frame.fin:
-                self._message(kind == _TEXT, frame.get_payload_as_bytes())
+                if frame.payload_size > self.server.max_message_bytes:
+                    self._fail(WSCloseCode.MESSAGE_TOO_BIG, f"message above {self.server.max_message_bytes} bytes")
+                else:
+                    self._message(kind == _TEXT, frame.get_payload_as_bytes())
             else:
                 self.parts, self.parts_text, self.parts_size = [frame.get_payload_as_bytes()], kind == _TEXT, 0
                 self._grow(frame.payload_size)
@@ -129,6 +140,8 @@ class _Connection(WSListener):  # type: ignore[misc]
 
     def on_ws_disconnected(self, transport: WSTransport) -> None:
         self.gone = True
+        if self.close_timer is not None:
+            self.close_timer.cancel()
         self._end(1006)
         w = self.writable
         if w is not None and not w.done():
@@ -164,7 +177,11 @@ class _Connection(WSListener):  # type: ignore[misc]
     def _push(self, msg: dict[str, Any]) -> None:
         if self.ended is not None:
             return
-        self.inbox.append(msg)
+        inbox = self.inbox
+        inbox.append(msg)
+        if len(inbox) >= READ_AHEAD and not self.read_paused and not self.gone and self.transport is not None:
+            self.read_paused = True
+            self.transport.underlying_transport.pause_reading()
         w = self.waiter
         if w is not None and not w.done():
             w.set_result(None)
@@ -175,11 +192,7 @@ class _Connection(WSListener):  # type: ignore[misc]
             self.ended = self.inbox[-1]
 
     def _fail(self, code: WSCloseCode, why: str) -> None:
-        t = self.transport
-        if t is not None and not self.close_sent:
-            self.close_sent = True
-            t.send_close(code, why.encode())
-            t.disconnect()
+        self._close(int(code), why)
         self._end(int(code))
 
     # --- the ASGI side ------------------------------------------------------------------------------------------------
@@ -193,7 +206,11 @@ class _Connection(WSListener):  # type: ignore[misc]
                 await w
             finally:
                 self.waiter = None
-        return inbox.popleft()
+        msg = inbox.popleft()
+        if self.read_paused and not inbox and not self.gone:
+            self.read_paused = False
+            self.transport.underlying_transport.resume_reading()  # type: ignore[union-attr]
+        return msg
 
     async def send(self, msg: dict[str, Any]) -> None:
         kind = msg["type"]
@@ -213,11 +230,15 @@ class _Connection(WSListener):  # type: ignore[misc]
         # websocket.accept: the upgrade has been answered already
 
     def _close(self, code: int, why: str) -> None:
+        """Send a close frame; the socket closes on the client's close frame (on_ws_frame) or after a timeout."""
         t = self.transport
         if t is not None and not self.close_sent and not self.gone:
             self.close_sent = True
             t.send_close(code, why.encode())  # type: ignore[arg-type] # any RFC 6455 code, 4000-4999 included
-            t.disconnect()  # graceful: the close frame is written first
+            if self.read_paused:  # the client's close frame must be read
+                self.read_paused = False
+                t.underlying_transport.resume_reading()
+            self.close_timer = self.loop.call_later(CLOSE_TIMEOUT_S, t.disconnect)
 
     async def _serve(self) -> None:
         try:
@@ -262,7 +283,9 @@ class LeanServer:
         settings = self.state.settings
         try:
             self.server = await ws_create_server(
-                self._route, host, port, ssl=ssl_context(settings), max_frame_size=self.max_message_bytes,
+                # frames up to twice the message bound are read whole and refused here with a close handshake
+                # (1009); beyond, picows refuses them as it parses the header
+                self._route, host, port, ssl=ssl_context(settings), max_frame_size=2 * self.max_message_bytes,
                 websocket_handshake_timeout=settings.hello_timeout_s, logger_name="wrench.stream",
                 enable_auto_pong=True, reuse_address=True)
         except OSError as exc:

@@ -20,7 +20,7 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from service.api.app import create_app
-from service.api.leanws import TRANSPORT, robot_of
+from service.api.leanws import READ_AHEAD, TRANSPORT, robot_of
 from service.estimators.base import JointInputs
 
 Q = [0.3, 0.6, -0.4, -1.2, 0.5, 0.8, 0.1]
@@ -160,6 +160,19 @@ def test_deadline_session_answers_like_the_http_port(live):
     assert answers and all(a["skipped"] == 0 for a in answers)
 
 
+def test_a_burst_beyond_the_read_ahead_is_answered_in_order(live):
+    """More samples than READ_AHEAD sent before reading any answer: reading pauses and resumes, none is lost."""
+    n = 3 * READ_AHEAD
+    with connect(live.ports[TRANSPORT] + STREAM) as ws:
+        ws.send(json.dumps({"type": "hello", "deadline_s": 0}))
+        recv(ws)
+        for i in range(n):
+            ws.send(json.dumps({"seq": i, "q": Q, "tau": TAU}))
+        answers = [recv(ws) for _ in range(n)]
+    assert [a["seq"] for a in answers] == list(range(n)) and all(a["type"] == "answer" for a in answers)
+    assert len({tuple(a["wrench"]) for a in answers}) == 1
+
+
 def test_fragmented_message_is_one_sample(live):
     with connect(live.ports[TRANSPORT] + STREAM) as ws:
         ws.send(json.dumps({"type": "hello", "deadline_s": 0}))
@@ -179,8 +192,8 @@ def test_message_above_the_frame_limit_closes_with_1009(settings, registry):
                 with connect(base + STREAM, max_size=None) as ws:
                     ws.send(json.dumps({"type": "hello", "deadline_s": 0}))
                     recv(ws)
-                    big = json.dumps({"seq": 1, "q": Q, "tau": TAU, "pad": "x" * 8000})
-                    ws.send([big[:3000], big[3000:]] if fragments else big)
+                    big = json.dumps({"seq": 1, "q": Q, "tau": TAU, "pad": "x" * 6000})  # 6.2 kB
+                    ws.send([big[:3000], big[3000:]] if fragments else big)  # fragments each under 4096
                     with pytest.raises(ConnectionClosed):
                         ws.recv(timeout=WAIT_S)
                     assert ws.close_code == 1009, (name, fragments, ws.close_code)

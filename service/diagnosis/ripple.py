@@ -58,19 +58,26 @@ RATE_QUANTILE = 0.95
 MOVING_RAD_S = 1e-3
 
 
-def cycle_grid(gear_ratio: np.ndarray | None, n: int) -> np.ndarray:
-    """Cycles per joint revolution offered per joint [n, G], ascending (the same G for every joint).
+def cycle_grid(gear_ratio: np.ndarray | None, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Cycles per joint revolution per joint [n, G], ascending (the same G for every joint), and which are real [n, G].
 
     Motor-side values come only with stated gear ratios above the joint-side grid (a ratio that small would
-    duplicate a joint-side period).
+    duplicate a joint-side period); a joint without one keeps placeholder values above the joint-side grid that are
+    never offered.
     """
     joint_side = np.asarray(RIPPLE_JOINT_CYCLES, float)
-    if gear_ratio is not None:
+    grid = np.tile(joint_side, (n, 1))
+    real = np.ones_like(grid, dtype=bool)
+    if gear_ratio is not None and len(gear_ratio) == n:
         g = np.abs(np.asarray(gear_ratio, float))
-        if len(g) == n and np.all(g > joint_side.max()):
-            motor = np.outer(g, np.asarray(RIPPLE_MOTOR_MULTIPLES, float))
-            return np.concatenate([np.tile(joint_side, (n, 1)), motor], axis=1)
-    return np.tile(joint_side, (n, 1))
+        mult = np.asarray(RIPPLE_MOTOR_MULTIPLES, float)
+        ok = g > joint_side.max()
+        if ok.any():
+            placeholder = joint_side.max() + np.arange(1, len(mult) + 1)
+            motor = np.where(ok[:, None], np.outer(g, mult), placeholder[None, :])
+            grid = np.concatenate([grid, motor], axis=1)
+            real = np.concatenate([real, np.repeat(ok[:, None], len(mult), axis=1)], axis=1)
+    return grid, real
 
 
 def smooth_basis(q: np.ndarray) -> np.ndarray:
@@ -170,7 +177,7 @@ def gear_ripple(ctx: Context, pool: Pool, eff: np.ndarray) -> Candidate | None:
     if prep.static:
         return None
     n = prep.dof
-    grid = cycle_grid(prep.robot.sensing.gear_ratio, n)
+    grid, real = cycle_grid(prep.robot.sensing.gear_ratio, n)
     G = grid.shape[1]
     rate = sample_rate(prep.t)
     resolved = np.zeros((n, G), dtype=bool)
@@ -188,7 +195,8 @@ def gear_ripple(ctx: Context, pool: Pool, eff: np.ndarray) -> Candidate | None:
             per = periodic_part(sc, basis)
             energy = np.sum(sc**2, axis=0)
             share = np.sum(per**2, axis=0) / np.maximum(energy, 1e-300)
-            ok = not prismatic[k] and bool(np.all(share >= MIN_PERIODIC)) and rate_ok(z, prep.qd[:, k], rate)
+            ok = (bool(real[k, gi]) and not prismatic[k] and bool(np.all(share >= MIN_PERIODIC))
+                  and rate_ok(z, prep.qd[:, k], rate))
             if ok:
                 f_stat, explained = screen(residual[:, k], sc, smooth)
                 ok = f_stat >= SCREEN_F and explained >= MIN_SHARE
@@ -221,6 +229,7 @@ def gear_ripple(ctx: Context, pool: Pool, eff: np.ndarray) -> Candidate | None:
     notes = ["tau_k += A sin(z q_k + phi): z cycles per joint revolution on a discrete grid (joint side "
              f"{', '.join(str(c) for c in RIPPLE_JOINT_CYCLES)}"
              + (", motor side the gear ratio x " + "/".join(str(m) for m in RIPPLE_MOTOR_MULTIPLES)
+                + f" where the description states a ratio above {max(RIPPLE_JOINT_CYCLES)}"
                 if G > len(RIPPLE_JOINT_CYCLES) else ", motor side not offered: the description states no gear "
                                                      "ratios")
              + "). Periods offered (resolved by the travel and the sample rate, and present in the residual beside "

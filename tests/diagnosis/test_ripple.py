@@ -54,11 +54,13 @@ def _params(report, name: str) -> dict[str, dict]:
 
 
 def test_cycle_grid_offers_motor_side_only_with_stated_gear_ratios():
-    grid = cycle_grid(None, 3)
-    assert grid.shape == (3, len(RIPPLE_JOINT_CYCLES))
+    grid, real = cycle_grid(None, 3)
+    assert grid.shape == (3, len(RIPPLE_JOINT_CYCLES)) and real.all()
     assert np.array_equal(grid[0], np.asarray(RIPPLE_JOINT_CYCLES, float))
-    geared = cycle_grid(np.array([101.0, 50.0, 160.0]), 3)
+    geared, real = cycle_grid(np.array([101.0, 7.5, 160.0]), 3)
     assert list(geared[0, -2:]) == [101.0, 202.0] and list(geared[2, -2:]) == [160.0, 320.0]
+    # a ratio inside the joint-side grid gives no motor-side period (placeholders, never offered)
+    assert real[0].all() and real[2].all() and not real[1, -2:].any() and real[1, :-2].all()
     assert np.all(np.diff(geared, axis=1) > 0)  # ascending per joint (the grid refinement needs it)
 
 

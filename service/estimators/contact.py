@@ -33,6 +33,7 @@ The noise gain of component a is |row a of the solve operator| (N per N·m; N·m
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 from collections.abc import Mapping
@@ -193,13 +194,13 @@ class ContactSpec:
     def to_dict(self) -> dict[str, Any]:
         return {"model": self.model, "point": self.point, "offset_m": list(self.offset_m), "axes": self.axes}
 
-    @property
+    @functools.cached_property
     def quantity(self) -> str:
         return {"wrench": "wrench", "joint_torque": "tau_ext"}.get(self.model, "force")
 
-    @property
+    @functools.cached_property
     def field_name(self) -> str:
-        """The answer's field: the quantity and its axes (wrench_flange, force_base, tau_ext)."""
+        """The answer's field: the quantity and its axes (wrench_flange, force_base, tau_ext); once per spec."""
         return "tau_ext" if self.model == "joint_torque" else f"{self.quantity}_{self.axes}"
 
 
@@ -251,7 +252,8 @@ class ContactAnswer:
             "noise_gain": [v if v == v else None for v in self.noise_gain[i].tolist()],  # NaN -> null
             "weakest_direction": self.weakest[i].tolist(),
             "weakest_noise_gain": weakest_gain if math.isfinite(weakest_gain) else None,
-            "unobservable": self.unobservable_reasons(i) if not self.observable[i].all() else {},
+            "unobservable": ({} if int(self.rank[i]) >= len(self.components) or self.observable[i].all()
+                             else self.unobservable_reasons(i)),
         }
 
     def row_values(self, i: int) -> list[float | None]:

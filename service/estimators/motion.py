@@ -240,6 +240,11 @@ class InertiaCompensated(Estimator):
         self._fc = None if friction is None else np.asarray(friction.fc)
         self._fv = None if friction is None else np.asarray(friction.fv)
 
+    @property
+    def last_stage_seconds(self) -> Any:
+        """The static estimator's stage timings, if it keeps any (read per streamed sample: no __getattr__ miss)."""
+        return getattr(self.static, "last_stage_seconds", None)
+
     def __getattr__(self, name: str) -> Any:  # name, gravity, intervals, physics...: the static estimator's
         if name == "static":
             raise AttributeError(name)

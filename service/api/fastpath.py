@@ -36,7 +36,8 @@ def _header(headers: list[tuple[bytes, bytes]], name: bytes) -> str | None:
     return None
 
 
-async def _respond(send: Any, status: int, body: bytes, media: str, extra: list[tuple[bytes, bytes]] = ()) -> None:
+async def _respond(send: Any, status: int, body: bytes, media: str,
+                   extra: tuple[tuple[bytes, bytes], ...] = ()) -> None:
     # Starlette Response's header order: the given ones, content-length, content-type
     headers = [*extra, (b"content-length", str(len(body)).encode()), (b"content-type", media.encode())]
     await send({"type": "http.response.start", "status": status, "headers": headers})
@@ -69,7 +70,7 @@ class EstimateFastPath:
             answer = await self._estimate(robot, scope, body, t0)
         except WrenchError as exc:
             state.metrics.errors.labels(reason(exc)).inc()
-            extra = [(b"www-authenticate", b"Bearer")] if exc.http_status == 401 else []
+            extra = ((b"www-authenticate", b"Bearer"),) if exc.http_status == 401 else ()
             await _respond(send, exc.http_status, dumps_json({"error": reason(exc), "detail": str(exc)}), JSON, extra)
             return
         except Exception as exc:

@@ -130,7 +130,7 @@ class _Connection(WSListener):  # type: ignore[misc]
                 self.parts = None
                 self._message(self.parts_text, data)
         elif kind == _CLOSE:
-            code = int(frame.get_close_code()) or 1005  # no code in the frame: 1005 (RFC 6455 7.1.5)
+            code = int(frame.get_close_code().value) or 1005  # no code in the frame: 1005 (RFC 6455 7.1.5)
             if not self.close_sent:
                 self.close_sent = True
                 transport.send_close(frame.get_close_code(), frame.get_close_message())
@@ -192,8 +192,8 @@ class _Connection(WSListener):  # type: ignore[misc]
             self.ended = self.inbox[-1]
 
     def _fail(self, code: WSCloseCode, why: str) -> None:
-        self._close(int(code), why)
-        self._end(int(code))
+        self._close(int(code.value), why)
+        self._end(int(code.value))
 
     # --- the ASGI side ------------------------------------------------------------------------------------------------
     async def receive(self) -> dict[str, Any]:

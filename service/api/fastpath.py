@@ -18,8 +18,8 @@ import time
 from typing import Any
 
 from service.api.codec import dumps_json, loads_json, loads_msgpack
-from service.api.errors import BodyTooLarge, InvalidField, reason
-from service.api.routes import JSON, _estimate_now, _n_rows
+from service.api.errors import BodyTooLarge, reason
+from service.api.routes import JSON, _estimate_now, _n_rows, check_declared_length
 from service.errors import WrenchError
 
 log = logging.getLogger("wrench.api")
@@ -86,14 +86,7 @@ class EstimateFastPath:
     async def _body(self, scope: dict[str, Any], receive: Any) -> bytes | None:
         """`routes.read_body`: refused with 413 from Content-Length, or as soon as the body passes the limit."""
         limit = self.state.settings.max_body_bytes
-        declared = _header(scope["headers"], b"content-length")
-        if declared is not None:
-            try:
-                size = int(declared)
-            except ValueError:
-                raise InvalidField("content-length", "not an integer") from None
-            if size > limit:
-                raise BodyTooLarge(limit)
+        check_declared_length(_header(scope["headers"], b"content-length"), limit)
         chunks = []
         total = 0
         while True:

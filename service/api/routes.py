@@ -82,9 +82,8 @@ def _builtin(obj: Any) -> Any:
     return obj
 
 
-async def limited_stream(request: Request, limit: int) -> AsyncIterator[bytes]:
-    """The request body's chunks as they arrive, refused with 413 beyond `limit` bytes (Content-Length or streamed)."""
-    declared = request.headers.get("content-length")
+def check_declared_length(declared: str | None, limit: int) -> None:
+    """A Content-Length header (None: absent) that is no integer (422) or above `limit` bytes (413) is refused."""
     if declared is not None:
         try:
             size = int(declared)
@@ -92,6 +91,11 @@ async def limited_stream(request: Request, limit: int) -> AsyncIterator[bytes]:
             raise InvalidField("content-length", "not an integer") from None
         if size > limit:
             raise BodyTooLarge(limit)
+
+
+async def limited_stream(request: Request, limit: int) -> AsyncIterator[bytes]:
+    """The request body's chunks as they arrive, refused with 413 beyond `limit` bytes (Content-Length or streamed)."""
+    check_declared_length(request.headers.get("content-length"), limit)
     total = 0
     async for chunk in request.stream():
         total += len(chunk)

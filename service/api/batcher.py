@@ -16,6 +16,16 @@ A window of 0 batches only the samples ready in the same loop turn. A lone sessi
 estimator directly). Stateful estimators (Kalman filters, sequence windows) keep per-session state and are never
 batched across sessions (sessions of those bundles take no batcher).
 
+Where it pays (`batch_models: measured`, the default): a batch is not cheaper for every model. The single-sample
+path of an estimator may share work with the contact stage (one Jacobian and SVD for both) that a row of a batch
+cannot, so when the first session of a model opens, `batch_saving` times its estimator plus contact stage for one
+sample alone and per sample of a batch of `GAIN_BATCH` (least of `GAIN_REPEATS` interleaved runs each,
+`GAIN_BUDGET_S` at most after one run of each; once per loaded model); only a model
+whose batch saves at least `MIN_SAVING_S` per sample is batched: a batched sample also pays for its future, its
+wake-up and its answer from a row of the batch (measured: about 10-20 µs more than a sample alone besides the
+estimate and contact stage). The others answer every sample alone and their sessions state a window of 0. The
+saving is the `wrench_batch_saving_seconds` gauge.
+
 Numbers are unchanged: estimators compute each row of a batch independently (the tests compare streamed
 answers with `estimate` on each sample alone, bit for bit). Only samples with the same set of channels are
 batched together; a batch whose estimate fails is retried one sample at a time, so one bad sample fails alone.
@@ -26,6 +36,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+import weakref
 from typing import Any
 
 import numpy as np
@@ -37,6 +48,12 @@ from service.estimators.base import JointInputs, WrenchEstimate
 _FIELDS = tuple(JointInputs.__dataclass_fields__)
 #: Batching observations counted locally before they are added to the Prometheus histograms (or every second).
 METRICS_FLUSH_EVERY = 256
+#: The measurement of whether batching pays: batch size, repeats (the least time of each counts) and the least
+#: saving per sample (s) of the estimate and contact stage in a batch for which a model is batched.
+GAIN_BATCH = 8
+GAIN_REPEATS = 15
+MIN_SAVING_S = 15e-6
+GAIN_BUDGET_S = 0.05
 
 Result = tuple[WrenchEstimate, int, float]  # (estimate, row of this sample, seconds it waited in the window)
 
@@ -49,7 +66,9 @@ def _signature(inputs: JointInputs) -> tuple[bool, ...]:
 class Batcher:
     """One per bundle: sessions `submit` 1-sample inputs and await (estimate, row, waited seconds)."""
 
-    def __init__(self, bundle: Any, window_s: float = 0.0, metrics: Any = None):
+    def __init__(self, bundle: Any, window_s: float = 0.0, metrics: Any = None, probe: JointInputs | None = None,
+                 clock: Any = time.perf_counter):
+        """`probe`: a one-sample input to measure whether batching pays with (None: batch every stateless model)."""
         self.bundle = bundle
         self.window_s = float(window_s)
         self.sessions = 0  # open sessions of this bundle (ServiceState.acquire_batcher / release_batcher)
@@ -71,11 +90,23 @@ class Batcher:
             self._wait_h = BatchedHistogram(metrics.batch_wait_seconds.labels(robot, kind))
         self._observed = 0
         self._last_metrics_flush = time.perf_counter()
+        self.stateless = not bundle.estimator.stateful
+        self.saving_s: float | None = None  # measured: a sample alone minus a sample of a batch, s
+        if probe is not None and self.stateless:
+            self.saving_s = measured_saving(bundle, probe, clock)
+            if metrics is not None:
+                metrics.batch_saving_seconds.labels(robot, kind).set(self.saving_s)
+        self.pays = self.stateless and (self.saving_s is None or self.saving_s >= MIN_SAVING_S)
 
     @property
     def active(self) -> bool:
-        """Batch only when more than one session shares this stateless estimator."""
-        return self.sessions > 1 and not self.bundle.estimator.stateful
+        """Batch only when more than one session shares this stateless estimator, and batching pays for it."""
+        return self.sessions > 1 and self.pays
+
+    @property
+    def window_us(self) -> float:
+        """The collection window a session of this bundle may wait, µs (0: its samples are never batched)."""
+        return self.window_s * 1e6 if self.pays else 0.0
 
     def submit(self, inputs: JointInputs, latest_start: float | None = None) -> asyncio.Future[Result]:
         """Queue one sample for the next batch; `latest_start` (time.perf_counter) is when its estimate must start.
@@ -174,6 +205,69 @@ class Batcher:
         if self._tick is not None:
             self._tick.close()
             self._tick = None
+
+
+_SAVINGS: weakref.WeakKeyDictionary[Any, float] = weakref.WeakKeyDictionary()  # measured once per loaded bundle
+
+
+def measured_saving(bundle: Any, probe: JointInputs, clock: Any = time.perf_counter) -> float:
+    """`batch_saving` of the bundle's estimator with its default contact stage, measured once per loaded bundle.
+
+    The estimator itself is timed (on the event loop's thread, the only one that uses it), not `bundle.estimate`:
+    what the streams call may be wrapped, and the wrapper's calls are the sessions' own.
+    """
+    real = clock is time.perf_counter  # a test's clock measures nothing worth keeping
+    if real and bundle in _SAVINGS:
+        return _SAVINGS[bundle]
+    from service.api.codec import request_contact
+
+    spec = request_contact(bundle, None)
+    contact = None if spec is None else bundle.contact.solver(spec)
+    saving = batch_saving(bundle.estimator.estimate, contact, probe, clock=clock)
+    if real:
+        _SAVINGS[bundle] = saving
+    return saving
+
+
+def batch_saving(estimate: Any, contact: Any, one: JointInputs, n: int = GAIN_BATCH, repeats: int = GAIN_REPEATS,
+                 clock: Any = time.perf_counter) -> float:
+    """Time of `one` alone minus the per-sample time of a batch of `n` copies of it, s (> 0: the batch is cheaper).
+
+    Each side is what a streamed sample costs that differs between the two paths: the estimate and, where the
+    model has one, the contact stage's answer (a batch's rows are answered one by one, as sessions do). The least
+    time of `repeats` interleaved runs of each (after one untimed run) counts: other processes only make runs
+    longer.
+    """
+    from service.api.session import _row_view
+
+    many = concat_inputs([one] * n)
+    q = one.q
+
+    def alone() -> None:
+        est = estimate(one)
+        if contact is not None:
+            contact.answer(est, q)
+
+    def batch() -> None:
+        est = estimate(many)
+        if contact is not None:
+            for i in range(n):
+                contact.answer(_row_view(est, i), q)
+
+    start = clock()
+    alone()
+    batch()
+    t_alone = t_batch = math.inf
+    for i in range(repeats):  # interleaved: a change of the machine's load meets both sides
+        t0 = clock()
+        alone()
+        t1 = clock()
+        batch()
+        t2 = clock()
+        t_alone, t_batch = min(t_alone, t1 - t0), min(t_batch, t2 - t1)
+        if i >= 1 and t2 - start > GAIN_BUDGET_S:  # a slow model: fewer runs, the event loop waits for them
+            break
+    return t_alone - t_batch / n
 
 
 def concat_inputs(parts: list[JointInputs]) -> JointInputs:

@@ -88,6 +88,10 @@ class Metrics:
             "wrench_batch_wait_seconds", "Cross-session batching: time a streamed sample waited in the collection "
             "window for other sessions' samples before its batch was estimated", ["robot", "kind"],
             buckets=BATCH_WAIT_BUCKETS, registry=r)
+        self.batch_saving_seconds = Gauge(
+            "wrench_batch_saving_seconds", "Cross-session batching: measured time of a sample's estimate and contact "
+            "stage alone minus that of a sample in a batch of 8 (models that save less than 15 µs are not "
+            "batched)", ["robot", "kind"], registry=r)
         self.estimates = Counter("wrench_estimates_total", "Samples estimated (HTTP, gRPC unary, streams)",
                                  ["robot", "kind", "transport"], registry=r)
         self.errors = Counter("wrench_errors_total", "Refused requests and samples by reason", ["reason"], registry=r)

@@ -279,7 +279,7 @@ class StreamSession:
             "payload": self._payload_dict(), "drift_time_constant_s": self.drift_tc,
             "queue_size": s.queue_size, "slow_consumer": s.slow_consumer, "joint_limit_policy": self.policy,
             "deadline_s": self.deadline_s,
-            "batch_window_us": 0.0 if self.batcher is None else self.batcher.window_s * 1e6,
+            "batch_window_us": 0.0 if self.batcher is None else self.batcher.window_us,
         } | self._contact_info() | self._derived_info()
 
     def _derived_info(self) -> dict[str, Any]:

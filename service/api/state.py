@@ -131,7 +131,9 @@ class ServiceState:
         """The micro-batcher shared by the streaming sessions of one bundle (counted, see release_batcher)."""
         b = self._batchers.get(id(bundle))
         if b is None:
-            b = self._batchers[id(bundle)] = Batcher(bundle, self.settings.batch_window_us * 1e-6, self.metrics)
+            probe = dry_run_inputs(bundle.robot, bundle.manifest) if self.settings.batch_models == "measured" else None
+            b = self._batchers[id(bundle)] = Batcher(bundle, self.settings.batch_window_us * 1e-6, self.metrics,
+                                                     probe)
         b.sessions += 1
         return b
 

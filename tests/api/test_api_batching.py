@@ -59,10 +59,15 @@ def numbers(answer: dict) -> tuple:
     return (answer["wrench"], answer["sigma"], answer["flags"], answer["condition_number"])
 
 
-def window_client(settings: Settings, registry: Registry, window_us: float) -> TestClient:
-    # model_copy: the hour-long window of these tests is beyond the setting's bound (not validated here)
-    return TestClient(create_app(settings.model_copy(update={"batch_window_us": window_us}), registry),
-                      raise_server_exceptions=False)
+def window_client(settings: Settings, registry: Registry, window_us: float | None = None) -> TestClient:
+    """An app that batches every stateless model (whether it pays is measured in its own test) with this window.
+
+    model_copy: the hour-long window of these tests is beyond the setting's bound (not validated here).
+    """
+    update: dict = {"batch_models": "stateless"}
+    if window_us is not None:
+        update["batch_window_us"] = window_us
+    return TestClient(create_app(settings.model_copy(update=update), registry), raise_server_exceptions=False)
 
 
 @pytest.mark.parametrize("deadline_s", [0, 60])
@@ -112,7 +117,7 @@ def test_one_sample_from_each_session_is_one_batched_estimate_equal_to_single_on
 def test_the_window_ends_without_the_other_sessions(settings, registry, iiwa_samples):
     """Two sessions open, one sends: its sample is answered when the (default) window ends, estimated alone."""
     q, tau = iiwa_samples["q"], iiwa_samples["tau"]
-    with TestClient(create_app(settings, registry), raise_server_exceptions=False) as client:
+    with window_client(settings, registry) as client:
         counting = CountingEstimates(client.app.state.wrench.bundle("iiwa7"))
         with client.websocket_connect(STREAM) as w1, client.websocket_connect(STREAM) as w2:
             info = open_session(w1)
@@ -157,7 +162,8 @@ def test_the_window_never_holds_a_sample_past_its_deadline(registry):
 
 
 def state_over_models(window_us: float) -> ServiceState:
-    settings = Settings(preload=False).model_copy(update={"batch_window_us": window_us})  # no bound check
+    settings = Settings(preload=False).model_copy(update={"batch_window_us": window_us,  # no bound check
+                                                          "batch_models": "stateless"})
     return ServiceState(settings, Registry(MODELS, None))
 
 
@@ -286,3 +292,63 @@ def test_the_tick_timer_fires_and_rearming_replaces_its_time():
     import sys
 
     assert asyncio.run(run()) is sys.platform.startswith("linux")
+
+
+class FakeClock:
+    """A clock that only the fake estimator below advances: what the measurement sees is its cost model."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+@pytest.mark.parametrize(("fixed_s", "per_sample_s", "pays"), [(100e-6, 1e-6, True), (0.0, 50e-6, False)])
+def test_only_models_whose_batch_saves_time_are_batched(registry, fixed_s, per_sample_s, pays):
+    """A model with a large per-call cost saves most of it in a batch: batched, with its window. A model whose
+    cost is all per sample saves nothing: never batched, however many sessions share it, and a window of 0."""
+    from service.api.state import dry_run_inputs
+
+    bundle = registry.get("iiwa7")
+    estimator = bundle.estimator
+    inner = estimator.estimate
+    clock = FakeClock()
+
+    def estimate(inputs):
+        clock.t += fixed_s + per_sample_s * inputs.n_samples
+        return inner(inputs)
+
+    estimator.estimate = estimate  # what the measurement times
+    b = Batcher(bundle, 150e-6, probe=dry_run_inputs(bundle.robot, bundle.manifest), clock=clock)
+    assert b.saving_s == pytest.approx((fixed_s + per_sample_s) - (fixed_s / 8 + per_sample_s))
+    b.sessions = 5
+    assert (b.active, b.pays) == (pays, pays)
+    assert b.window_us == (150.0 if pays else 0.0)
+
+
+def test_the_measured_decision_is_what_the_hello_states(settings, registry, iiwa_samples):
+    """With the default (measured) choice, the hello's window and the estimates agree: a window > 0 and one
+    estimate for the sessions' samples, or 0 and one estimate per sample."""
+    n = 3
+    q, tau = iiwa_samples["q"], iiwa_samples["tau"]
+    assert settings.batch_models == "measured"
+    app_settings = settings.model_copy(update={"batch_window_us": HOUR_US})
+    with TestClient(create_app(app_settings, registry), raise_server_exceptions=False) as client:
+        counting = CountingEstimates(client.app.state.wrench.bundle("iiwa7"))
+        sockets = [client.websocket_connect(STREAM) for _ in range(n)]
+        for ws in sockets:
+            ws.__enter__()
+        try:
+            windows = {open_session(ws)["batch_window_us"] for ws in sockets}
+            for i, ws in enumerate(sockets):
+                ws.send_text(sample(q[i], tau[i], i))
+            answers = [json.loads(ws.receive_text()) for ws in sockets]
+        finally:
+            for ws in sockets:
+                ws.__exit__(None, None, None)
+        metrics = client.get("/metrics").text
+    assert [a["type"] for a in answers] == ["answer"] * n
+    assert windows in ({HOUR_US}, {0.0})
+    assert counting.sizes == ([n] if windows == {HOUR_US} else [1] * n)
+    assert 'wrench_batch_saving_seconds{kind="jacobian",robot="iiwa7"}' in metrics

@@ -184,11 +184,14 @@ def gear_ripple(ctx: Context, pool: Pool, eff: np.ndarray) -> Candidate | None:
     ids_a = np.zeros((n, G), dtype=int)
     ids_b = np.zeros((n, G), dtype=int)
     prismatic = np.asarray(prep.robot.is_prismatic, bool)
-    residual = ctx.tau_meas - ctx.tau  # torque units, fit rows
+    # The screen reads the nominal residual (torque units) of the fitting blocks only: the held-out part takes no part
+    # in choosing what is offered.
+    fit = ~np.asarray(prep.holdout, bool)[ctx.rows]
+    residual = (ctx.tau_meas - ctx.tau)[fit]
     for k in range(n):
         qk = ctx.q[:, k]
         basis = smooth_basis(qk)
-        smooth = nuisance(qk, ctx.tau[:, k], ctx.qd[:, k])
+        smooth = nuisance(qk[fit], ctx.tau[fit, k], ctx.qd[fit, k])
         for gi in range(G):
             z = float(grid[k, gi])
             sc = np.stack([np.sin(z * qk), np.cos(z * qk)], axis=1)
@@ -198,7 +201,7 @@ def gear_ripple(ctx: Context, pool: Pool, eff: np.ndarray) -> Candidate | None:
             ok = (bool(real[k, gi]) and not prismatic[k] and bool(np.all(share >= MIN_PERIODIC))
                   and rate_ok(z, prep.qd[:, k], rate))
             if ok:
-                f_stat, explained = screen(residual[:, k], sc, smooth)
+                f_stat, explained = screen(residual[:, k], sc[fit], smooth)
                 ok = f_stat >= SCREEN_F and explained >= MIN_SHARE
             resolved[k, gi] = ok
             cols = sc if ok else np.zeros_like(sc)

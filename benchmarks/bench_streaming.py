@@ -100,29 +100,34 @@ def metric_sums(port: int, name: str) -> dict[str, float]:
 def batching(args: argparse.Namespace) -> int:
     """Cross-session batching window 0 against the default: 8 sessions x 1 kHz, in phase and staggered.
 
-    Two service processes, identical but for WRENCH_BATCH_WINDOW_US. "in phase": one wsload with 8 sessions
-    (all 8 samples of a tick sent back to back); "staggered": 8 wsload processes of 1 session each, their timers
-    started one after the other (independent phases, like separate controllers). Staggered rows' RTT is the
-    median of the 8 p50s / the largest of the 8 p99s and maxima.
+    Four service processes, identical but for the batching settings: no batching (WRENCH_BATCH_MODELS=none),
+    window 0 (only samples of the same loop turn) and the default window, both batching every stateless model
+    (WRENCH_BATCH_MODELS=stateless), and the defaults (the window for the models a measurement finds paying).
+    "in phase": one wsload with 8 sessions (all 8 samples of a tick sent back to back); "staggered": 8 wsload
+    processes of 1 session each, their timers started one after the other (independent phases, like separate
+    controllers). Staggered rows' RTT is the median of the 8 p50s / the largest of the 8 p99s and maxima.
     """
     from service.api.settings import Settings
 
     default_us = Settings().batch_window_us
-    servers: dict[float, tuple[subprocess.Popen[bytes], int]] = {}
+    configs = {(0.0, "none"): {"WRENCH_BATCH_WINDOW_US": "0", "WRENCH_BATCH_MODELS": "none"},
+               (0.0, "stateless"): {"WRENCH_BATCH_WINDOW_US": "0", "WRENCH_BATCH_MODELS": "stateless"},
+               (default_us, "stateless"): {"WRENCH_BATCH_MODELS": "stateless"}, (default_us, "measured"): {}}
+    servers: dict[tuple[float, str], tuple[subprocess.Popen[bytes], int]] = {}
     rows: list[dict[str, object]] = []
     try:
-        for window_us in (0.0, default_us):
+        for key, extra in configs.items():
             port = free_port()
-            env = dict(os.environ, WRENCH_GRPC_PORT="0", WRENCH_BATCH_WINDOW_US=f"{window_us:g}")
+            env = dict(os.environ, WRENCH_GRPC_PORT="0", **extra)
             proc = subprocess.Popen([sys.executable, "-m", "service.api", "--port", str(port), "--log-level",
                                      "warning"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL)
-            servers[window_us] = (proc, port)
+            servers[key] = (proc, port)
         for proc, port in servers.values():
             wait_ready(f"http://127.0.0.1:{port}/readyz", proc)
         for rnd in range(args.rounds):
             for version in ("pfem-1", "static-dnn-2", "static-dnn-1"):
                 for mode in ("in phase", "staggered"):
-                    for window_us, (proc, port) in servers.items():
+                    for (window_us, models), (proc, port) in servers.items():
                         before = metric_sums(port, "wrench_batch_size") | metric_sums(port, "wrench_batch_wait_seconds")
                         if mode == "in phase":
                             r = run(port, "/v1/robots/iiwa7/stream", 8, args.seconds, proc.pid, -1.0, version)
@@ -135,8 +140,9 @@ def batching(args: argparse.Namespace) -> int:
                         size_s = sum(v for k, v in delta.items() if k.startswith("wrench_batch_size_sum"))
                         wait_n = sum(v for k, v in delta.items() if k.startswith("wrench_batch_wait_seconds_count"))
                         wait_s = sum(v for k, v in delta.items() if k.startswith("wrench_batch_wait_seconds_sum"))
-                        r.update(engine=f"service, window {window_us:g} µs", model=version, mode=mode, round=rnd,
-                                 window_us=window_us, mean_batch=size_s / size_n if size_n else None,
+                        r.update(engine=f"service, window {window_us:g} µs, {models}", model=version, mode=mode,
+                                 round=rnd, window_us=window_us, models=models,
+                                 mean_batch=size_s / size_n if size_n else None,
                                  mean_wait_us=wait_s / wait_n * 1e6 if wait_n else None,
                                  loadavg_1m=os.getloadavg()[0])
                         rows.append(r)
@@ -149,14 +155,15 @@ def batching(args: argparse.Namespace) -> int:
     out = ROOT / "runs" / "bench_streaming_batching.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"rows": rows}, indent=1))
-    print("\n| window µs | model | clients | sent | answers | skipped | RTT p50 / p99 / max µs | age p99 µs "
+    print("\n| window µs, models | model | clients | sent | answers | skipped | RTT p50 / p99 / max µs | age p99 µs "
           "| server CPU µs/sample | mean batch, wait µs | generator late p99 µs | load |")
     print("|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         cpu = r["server_cpu_us_per_sample"]
         mb, mw = r["mean_batch"], r["mean_wait_us"]
         batch = "-" if mb is None else f"{float(mb):.2f}, {float(mw or 0):.0f}"  # type: ignore[arg-type]
-        print(f"| {float(r['window_us']):g} | {r['model']} | {r['mode']} | {r['sent']} | {r['answers']} | "  # type: ignore[arg-type]
+        print(f"| {float(r['window_us']):g}, {r['models']} | {r['model']} | {r['mode']} | {r['sent']} | "  # type: ignore[arg-type]
+              f"{r['answers']} | "
               f"{r['skipped']} | {float(r['rtt_p50_us']):,.0f} / {float(r['rtt_p99_us']):,.0f} / "  # type: ignore[arg-type]
               f"{float(r['rtt_max_us']):,.0f} | {float(r['age_p99_us']):,.0f} | "  # type: ignore[arg-type]
               f"{'-' if cpu is None else f'{float(cpu):.0f}'} | {batch} | "  # type: ignore[arg-type]

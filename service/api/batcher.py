@@ -67,8 +67,11 @@ class Batcher:
     """One per bundle: sessions `submit` 1-sample inputs and await (estimate, row, waited seconds)."""
 
     def __init__(self, bundle: Any, window_s: float = 0.0, metrics: Any = None, probe: JointInputs | None = None,
-                 clock: Any = time.perf_counter):
-        """`probe`: a one-sample input to measure whether batching pays with (None: batch every stateless model)."""
+                 clock: Any = time.perf_counter, batch: bool = True):
+        """A bundle's batcher; `probe`: one sample to measure whether batching pays with (None: it does).
+
+        `batch` False: never batch (the sessions are still counted).
+        """
         self.bundle = bundle
         self.window_s = float(window_s)
         self.sessions = 0  # open sessions of this bundle (ServiceState.acquire_batcher / release_batcher)
@@ -90,7 +93,7 @@ class Batcher:
             self._wait_h = BatchedHistogram(metrics.batch_wait_seconds.labels(robot, kind))
         self._observed = 0
         self._last_metrics_flush = time.perf_counter()
-        self.stateless = not bundle.estimator.stateful
+        self.stateless = batch and not bundle.estimator.stateful
         self.saving_s: float | None = None  # measured: a sample alone minus a sample of a batch, s
         if probe is not None and self.stateless:
             self.saving_s = measured_saving(bundle, probe, clock)

@@ -52,11 +52,11 @@ class Settings(BaseSettings):
                     "waits for other sessions' samples of the same model, µs (the batch runs earlier when every "
                     "session has sent, or at a waiting sample's deadline); 0: only samples ready in the same "
                     "event-loop turn")
-    batch_models: Literal["measured", "stateless"] = Field(
+    batch_models: Literal["measured", "stateless", "none"] = Field(
         default="measured",
         description="which models are batched across sessions: 'measured': the stateless ones whose batch "
                     "saves at least 15 µs per sample against a sample alone, timed when the model's first stream "
-                    "opens (wrench_batch_saving_seconds); 'stateless': every stateless model")
+                    "opens (wrench_batch_saving_seconds); 'stateless': every stateless model; 'none': no model")
     large_batch_samples: int = Field(
         default=4096, gt=0, description="estimate requests with more samples run in a worker thread, in chunks")
     large_body_bytes: int = Field(

@@ -133,7 +133,7 @@ class ServiceState:
         if b is None:
             probe = dry_run_inputs(bundle.robot, bundle.manifest) if self.settings.batch_models == "measured" else None
             b = self._batchers[id(bundle)] = Batcher(bundle, self.settings.batch_window_us * 1e-6, self.metrics,
-                                                     probe)
+                                                     probe, batch=self.settings.batch_models != "none")
         b.sessions += 1
         return b
 

@@ -352,3 +352,11 @@ def test_the_measured_decision_is_what_the_hello_states(settings, registry, iiwa
     assert windows in ({HOUR_US}, {0.0})
     assert counting.sizes == ([n] if windows == {HOUR_US} else [1] * n)
     assert 'wrench_batch_saving_seconds{kind="jacobian",robot="iiwa7"}' in metrics
+
+
+def test_batch_models_none_batches_no_model():
+    state = ServiceState(Settings(preload=False, batch_models="none"), Registry(MODELS, None))
+    hello = {"type": "hello", "version": "static-dnn-1", "rate_hz": 1000}
+    a, b = (StreamSession(state, "iiwa7", hello, "websocket") for _ in range(2))
+    assert not a.estimator.stateful and a.batcher is b.batcher
+    assert not a.batcher.active and a.info()["batch_window_us"] == b.info()["batch_window_us"] == 0.0

@@ -45,6 +45,9 @@ def serve(
         overrides["registry"] = registry
     settings = Settings(**overrides)  # type: ignore[arg-type]
     tls = tls_options(settings)  # checked, like the ports, before anything starts
+    if stream_port and stream_port in (port, grpc_port):
+        _fail(f"--stream-port {stream_port} is also the {'HTTP' if stream_port == port else 'gRPC'} port: "
+              "give the lean stream a port of its own (or 0 for none)")
     check_port_free(host, port, "--port (or WRENCH_PORT)")
     if grpc_port:
         check_port_free(host, grpc_port, "--grpc-port (or WRENCH_GRPC_PORT), or 0 for no gRPC server")

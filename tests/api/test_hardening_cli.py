@@ -43,16 +43,17 @@ def _taken_port() -> tuple[socket.socket, int]:
     return sock, sock.getsockname()[1]
 
 
-@pytest.mark.parametrize("which", ["http", "grpc"])
+@pytest.mark.parametrize("which", ["http", "grpc", "stream"])
 def test_serve_on_a_taken_port_is_one_line_before_any_banner(which):
     sock, port = _taken_port()
     with socket.socket() as free:
         free.bind(("127.0.0.1", 0))
         other = free.getsockname()[1]
-    http, grpc_port = (port, 0) if which == "http" else (other, port)
+    http, grpc_port, stream_port = {"http": (port, 0, 0), "grpc": (other, port, 0), "stream": (other, 0, port)}[which]
     try:
         proc = subprocess.run([str(Path(sys.executable).parent / "wrench"), "serve", "--port", str(http),
-                               "--grpc-port", str(grpc_port)], capture_output=True, text=True, timeout=120, cwd=REPO)
+                               "--grpc-port", str(grpc_port), "--stream-port", str(stream_port)],
+                              capture_output=True, text=True, timeout=120, cwd=REPO)
     finally:
         sock.close()
     out = (proc.stdout + proc.stderr).strip()
@@ -60,7 +61,16 @@ def test_serve_on_a_taken_port_is_one_line_before_any_banner(which):
     assert "wrench service on" not in out and "Traceback" not in out and "startup" not in out.lower()
     lines = [line for line in out.splitlines() if line.strip()]
     assert len(lines) == 1 and f"127.0.0.1:{port}" in lines[0]
-    assert ("--grpc-port" if which == "grpc" else "--port") in lines[0]
+    assert {"http": "--port", "grpc": "--grpc-port", "stream": "--stream-port"}[which] in lines[0]
+
+
+def test_serve_refuses_the_stream_port_on_the_http_port():
+    proc = subprocess.run([str(Path(sys.executable).parent / "wrench"), "serve", "--port", "8123", "--grpc-port",
+                           "0", "--stream-port", "8123"], capture_output=True, text=True, timeout=120, cwd=REPO)
+    out = (proc.stdout + proc.stderr).strip()
+    assert proc.returncode == 2 and "wrench service on" not in out, out
+    assert out.splitlines() == ["--stream-port 8123 is also the HTTP port: give the lean stream a port of its own "
+                                "(or 0 for none)"]
 
 
 def test_serve_refuses_half_a_tls_pair(tmp_path):

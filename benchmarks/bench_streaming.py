@@ -3,6 +3,7 @@ and a picows echo, driven by the compiled load generator (clients/loadgen/wsload
 sessions, the robot's default model and PFEM.
 
     .venv/bin/python benchmarks/bench_streaming.py [--seconds 5] [--rounds 2] [--picows-path DIR] [--batching]
+        [--transport-only]
 
 One service process (`python -m service.api --stream-port P`, WRENCH_NAIVE_STREAM=1 for the naive route: the
 "service lean" rows are the same process's service.api.leanws port) and, when picows
@@ -200,6 +201,8 @@ def main() -> int:
     ap.add_argument("--picows-path", default=None, help="a directory with picows and its dependencies")
     ap.add_argument("--batching", action="store_true",
                     help="only the cross-session batching rows: window 0 against the default, 8 sessions")
+    ap.add_argument("--transport-only", action="store_true",
+                    help="only the rows without an estimate: refused samples on both ports and the picows echo")
     args = ap.parse_args()
     if not WSLOAD.is_file():
         subprocess.run(["make", "-C", str(ROOT), "loadgen"], check=True)
@@ -241,6 +244,8 @@ def main() -> int:
         # the lossless protocol under the same load: what the deadline replaces
         configs.append(("service, deadline_s 0", "/v1/robots/iiwa7/stream", port, default_version, 0.0, 1))
         configs.append(("service lean, deadline_s 0", "/v1/robots/iiwa7/stream", lean_port, default_version, 0.0, 1))
+        if args.transport_only:
+            configs = [c for c in configs if c[0].endswith("refused sample") or c[0] == "picows echo"]
         for rnd in range(args.rounds):
             for name, path, p, version, deadline, sessions in configs:
                 pid = echo.pid if p == echo_port and echo is not None else server.pid

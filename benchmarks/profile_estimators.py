@@ -3,6 +3,7 @@
     python benchmarks/profile_estimators.py [--bundles iiwa7/pfem-1,...] [--n 3000] [--top 12] [--no-profile]
     python benchmarks/profile_estimators.py --baseline DIR [--rounds 2] [--record]
     python benchmarks/profile_estimators.py --session --bundles iiwa7/pfem-1,iiwa7/static-dnn-2 [--baseline DIR]
+    python benchmarks/profile_estimators.py --mlp --bundles iiwa7/static-dnn-2
 
 For each bundle (default: iiwa7 pfem-1, dls-1, static-dnn-1 and heavy6 residual-1) it builds the estimator from
 models/, feeds it 1-sample JointInputs the way the streaming layer does (already validated arrays, one session per
@@ -216,6 +217,66 @@ def profile_session(path: Path, n: int, top: int) -> str:
     return head + text[text.find("ncalls"):]
 
 
+def mlp_compare(path: Path, n: int = 3000, paced_n: int = 500) -> str:
+    """The bundle's ReLU MLP (Gemm + Relu layers) as plain float32 numpy mat-vecs against the ONNX Runtime call the
+    estimator makes (I/O binding), on one feature row: back-to-back thread-CPU µs per call (least of 3 passes) and
+    the wall median when paced at 1 kHz. Needs the `onnx` package (train extra) to read the weights."""
+    import onnx
+    from onnx import numpy_helper
+
+    from service.bundles.load import load_bundle
+
+    est = load_bundle(path).estimator
+    est = getattr(est, "static", est)
+    model = onnx.load(str(est.onnx_path))
+    init = {t.name: numpy_helper.to_array(t) for t in model.graph.initializer}
+    layers = []
+    for node in model.graph.node:
+        if node.op_type == "Gemm":
+            attrs = {a.name: onnx.helper.get_attribute_value(a) for a in node.attribute}
+            w = init[node.input[1]]
+            layers.append((np.ascontiguousarray(w if attrs.get("transB", 0) else w.T), init[node.input[2]]))
+        elif node.op_type != "Relu":
+            return f"{path}: not a plain Gemm/Relu MLP ({node.op_type})"
+
+    def numpy_mlp(x: np.ndarray) -> np.ndarray:
+        h = x[0]
+        for k, (w, b) in enumerate(layers):
+            h = w @ h
+            h += b
+            if k < len(layers) - 1:
+                np.maximum(h, 0, out=h)
+        return h
+
+    x = np.random.default_rng(0).normal(size=(1, est.spec.size)).astype(np.float32)  # a normalised feature row
+    buf, out, binding = est._bind(1)
+    buf[:] = x
+
+    def onnx_run() -> np.ndarray:
+        est.ort.run_with_iobinding(binding)
+        return out[0]
+
+    rel = float(np.abs(numpy_mlp(x) - onnx_run()).max() / np.abs(onnx_run()).max())
+    rows = []
+    for name, fn in (("onnxruntime (I/O binding)", onnx_run), ("numpy float32 mat-vecs", lambda: numpy_mlp(x))):
+        for _ in range(200):
+            fn()
+        cpu = float("inf")
+        for _ in range(3):
+            t = time.thread_time()
+            for _ in range(n):
+                fn()
+            cpu = min(cpu, (time.thread_time() - t) / n * 1e6)
+        lat = np.empty(paced_n)
+        for i in range(paced_n):
+            t = time.perf_counter()
+            fn()
+            lat[i] = time.perf_counter() - t
+            time.sleep(1e-3)
+        rows.append(f"{name}: back-to-back {cpu:.1f} µs CPU, paced 1 kHz median {np.median(lat) * 1e6:.1f} µs")
+    return f"{path.parent.name}/{path.name} MLP, max |numpy - onnx| / max |onnx| = {rel:.1e}: " + "; ".join(rows)
+
+
 def child_run(tree: Path, args: argparse.Namespace) -> dict:
     """This script's --json timings of the code in `tree` (a child process importing `service` from there)."""
     with tempfile.NamedTemporaryFile(suffix=".json") as tmp:
@@ -304,6 +365,8 @@ def main() -> None:
                         help="what the baseline is, for the report (e.g. 'commit 0db52dd')")
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--record", action="store_true", help="with --baseline: write RESULTS.md section")
+    parser.add_argument("--mlp", action="store_true",
+                        help="static-dnn bundles: the network as numpy mat-vecs against the ONNX Runtime call")
     parser.add_argument("--session", action="store_true",
                         help="time StreamSession.sample (the whole per-sample path of a stream), back-to-back and "
                              "paced at 1 kHz, instead of the estimator step")
@@ -332,6 +395,10 @@ def main() -> None:
                           command_line(), body)
         return
     print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} on {os.cpu_count()} cores", flush=True)
+    if args.mlp:
+        for name in args.bundles.split(","):
+            print(mlp_compare(Path(args.models) / name), flush=True)
+        return
     if args.session:
         for name in args.bundles.split(","):
             print(name, {k: round(v, 1) for k, v in measure_session(Path(args.models) / name, args.n).items()})

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from service.diagnosis.candidates import IDENTIFIABLE_FRACTION, Candidate
+from service.diagnosis.candidates import IDENTIFIABLE_FRACTION, PRIOR_WIDTH, Candidate
 from service.diagnosis.data import DiagnosisError, Prepared, time_derivative, twin_robot
 from service.diagnosis.fit import CVResult, Grams, bootstrap, ridge, solve
 from service.diagnosis.plausible import violation
@@ -41,6 +41,12 @@ GN_ITERATIONS = 4
 MAX_RELINEARISE = 2
 #: Searches again after a withdrawal (non-physical, or by the held-out check), at most.
 MAX_RESELECT = 3
+#: Cross-joint effects made of per-link parts (`link_groups`): selected link by link, with the link's mass, its
+#: centre-of-mass shift, or both, as options of their own (1, 3 or 4 coefficients against k per-joint gains).
+LINK_GROUPED = ("mass_error",)
+#: Cross-joint effects also offered as their physical parts (and, once selected, the rest on top): a payload's
+#: relative mass error alone and with the mass it has without a load, against one link's mass.
+PARTS = {"payload_error": (("rel",), ("rel", "dm"))}
 #: Effects that only change what the encoders read (the restart after re-linearising keeps them).
 ENCODER = ("elasticity", "zero_offset")
 N_BOOT = 200
@@ -154,6 +160,7 @@ class Score:
     cv: CVResult | None = None
     joints: tuple[int, ...] = ()
     total_gain: float = 0.0  # share of the whole remaining weighted residual
+    part: str = ""  # the coefficients of a cross-joint candidate this option fits ("" = all of them)
 
 
 @dataclass
@@ -307,6 +314,46 @@ class Selector:
         refined_s, std_s = _parabola(vals, total, gi)
         return gi, refined_s, std_s
 
+    def _cross_masks(self, cand: Candidate, existing: Term | None) -> list[tuple[np.ndarray, str]]:
+        """The coefficient sets a cross-joint candidate is offered with at this step, with a label each.
+
+        An effect made of per-link parts (mass_error) is offered whole and link by link: the link's relative mass
+        alone, its centre-of-mass shift alone, and both; once selected, further links are offered on top. A mass
+        error of one link moves the torque of every joint proximal to it along that link's regressor: one
+        coefficient where per-joint gains need one per joint, and the selection's parsimony rule (fewest
+        coefficients among options within one standard error) compares them on those terms. Links withdrawn
+        (non-physical, held-out check) and massless links are not offered.
+        """
+        if (cand.name, None) in self.excluded:
+            return []
+        groups = link_groups(cand)
+        if groups is None and cand.name in PARTS:
+            taken = existing.mask if existing is not None else np.zeros(cand.p, dtype=bool)
+            out = [] if existing is not None else [(np.ones(cand.p, dtype=bool), "")]
+            for part in PARTS[cand.name] + (tuple(cand.labels),):
+                m = np.isin(cand.labels, part) & ~taken
+                if m.any() and not any(np.array_equal(m, o) for o, _ in out):
+                    out.append((m, ", ".join(np.asarray(cand.labels)[m])))
+            return out
+        if groups is None:
+            return [] if existing is not None else [(np.ones(cand.p, dtype=bool), "")]
+        from service.sim.effects.model import joint_ids
+
+        model = self.prep.robot.model
+        massive = np.array([model.inertias[jid].mass > 0.0 for jid in joint_ids(model)])
+        free = ~(existing.mask if existing is not None else np.zeros(cand.p, dtype=bool))
+        free &= massive[groups] & np.array([(cand.name, int(k)) not in self.excluded for k in groups])
+        is_mass = np.array([lab.startswith("mass_") for lab in cand.labels])
+        out: list[tuple[np.ndarray, str]] = []
+        if existing is None and free.any():
+            out.append((free.copy(), ""))
+        for k in sorted({int(k) for k in groups[free]}):
+            on = free & (groups == k)
+            for part, what in ((on & is_mass, "mass"), (on & ~is_mass, "com"), (on, "mass, com")):
+                if part.any() and not any(np.array_equal(part, m) for m, _ in out):
+                    out.append((part, f"link {k + 1}: {what}"))
+        return out
+
     # --- options of one step ---------------------------------------------------------------------------------
     def _options(self, terms: list[Term], w: np.ndarray, base_cv: CVResult) -> tuple[list[Score], list[dict]]:
         fit = ~self.hold_b
@@ -319,18 +366,17 @@ class Selector:
         for cand in self.cands:
             existing = by_name.get(cand.name)
             if cand.coef_joint is None:
-                if existing is not None or (cand.name, None) in self.excluded:
-                    continue
-                mask = np.ones(cand.p, dtype=bool)
-                choice, gv, gs = self._choose_grid(terms, cand, mask, w)
-                cv = self._evaluate(terms, cand, choice, mask, w, None)
-                why = violation(cand, cv.theta[-cand.p:], mask, self.prep)
-                if why is not None:  # the same physical bounds as for the per-joint effects
-                    rejected.append({"effect": cand.name, "joint": "", "why": f"not physical: {why}"})
-                    continue
-                gain, t = _stats(base_cv.sse, cv.sse, base_total)
-                hgain, _ = _stats(base_cv.holdout_sse, cv.holdout_sse, float(np.nansum(base_cv.holdout_sse)))
-                options.append(Score(cand.name, gain, t, hgain, cand.p, choice, gv, gs, mask, cv, (), gain))
+                for mask, label in self._cross_masks(cand, existing):
+                    choice, gv, gs = self._choose_grid(terms, cand, mask, w, existing)
+                    cv = self._evaluate(terms, cand, choice, mask, w, existing)
+                    why = violation(cand, cv.theta[-int(mask.sum()):], mask, self.prep)
+                    if why is not None:  # the same physical bounds as for the per-joint effects
+                        rejected.append({"effect": cand.name, "joint": label, "why": f"not physical: {why}"})
+                        continue
+                    gain, t = _stats(base_cv.sse, cv.sse, base_total)
+                    hgain, _ = _stats(base_cv.holdout_sse, cv.holdout_sse, float(np.nansum(base_cv.holdout_sse)))
+                    options.append(Score(cand.name, gain, t, hgain, int(mask.sum()), choice, gv, gs, mask, cv, (),
+                                         gain, label))
                 continue
             taken = existing.joints() if existing is not None else set()
             free = np.array([int(j) not in taken and (cand.name, int(j)) not in self.excluded
@@ -415,6 +461,7 @@ class Selector:
             parts = []
             for p in picks:
                 where = f" at {', '.join(f'j{j + 1}' for j in p.joints)}" if p.joints else ""
+                where += f" ({p.part})" if p.part else ""
                 parts.append(f"{p.name}{where} ({100 * p.total_gain:.1f} % of the remainder, t = {p.t:.1f})")
             record["decision"] = "add " + "; ".join(parts)
             steps.append(record)
@@ -441,8 +488,22 @@ class Selector:
             # one do not earn their place.
             if float(d[fin].sum()) <= se or best.cv_gain - s.cv_gain < self.min_gain:
                 close.append(s)
-        close.sort(key=lambda s: (s.p, -s.cv_gain))
+        close.sort(key=lambda s: (self._cost(s), -s.cv_gain))
         return close[0]
+
+    def _cost(self, s: Score) -> float:
+        """Coefficients an option spends: one each, more for one far out in its prior.
+
+        A coefficient within PRIOR_WIDTH plausible scales costs 1; beyond, |θ| / (PRIOR_WIDTH scale): a description
+        that needs a link 40 % heavier (8 scales of a mass error) to say what a payload error says at its own
+        scale spends more than its one coefficient.
+        """
+        if s.cv is None or s.mask is None or s.p == 0:
+            return float(s.p)
+        cand = self._cand(s.name)
+        theta = np.asarray(s.cv.theta[-s.p:], float)
+        scales = np.maximum(np.asarray(cand.scales, float)[s.mask], 1e-300)
+        return float(np.sum(np.maximum(1.0, np.abs(theta) / (PRIOR_WIDTH * scales))))
 
     # --- exact refinement ------------------------------------------------------------------------------------
     def refine(self, terms: list[Term], w: np.ndarray) -> np.ndarray:
@@ -632,7 +693,10 @@ class Selector:
         """(term index, coefficient mask) of every droppable unit: whole terms, joints of own-joint terms."""
         out = []
         for i, t in enumerate(terms):
-            if t.cand.coef_joint is None or len(t.joints()) == 1:
+            groups = link_groups(t.cand)
+            if groups is not None and len(set(groups[t.mask])) > 1:
+                out.extend((i, t.mask & (groups == k)) for k in sorted({int(k) for k in groups[t.mask]}))
+            elif t.cand.coef_joint is None or len(t.joints()) == 1:
                 out.append((i, t.mask.copy()))
             else:
                 for j in sorted(t.joints()):
@@ -843,6 +907,17 @@ class Selector:
             bad = None
             for i, t in enumerate(terms):
                 c = t.cand
+                groups = link_groups(c)
+                if groups is not None:  # link by link: a link beyond its bounds is withdrawn, not the others
+                    for k in sorted({int(k) for k in groups[t.mask]}):
+                        on = t.mask & (groups == k)
+                        why = violation(c, t.theta[on], on, prep)
+                        if why is not None:
+                            bad = (i, k, on, why)
+                            break
+                    if bad is not None:
+                        break
+                    continue
                 if c.coef_joint is None:
                     why = violation(c, t.theta[t.mask], t.mask, prep)
                     if why is not None:
@@ -861,7 +936,9 @@ class Selector:
                 return pred
             i, j, on, why = bad
             t = terms[i]
-            dropped.append({"effect": t.cand.name, "joints": [] if j is None else [f"j{j + 1}"],
+            linked = link_groups(t.cand) is not None
+            dropped.append({"effect": t.cand.name, "joints": [] if j is None or linked else [f"j{j + 1}"],
+                            **({"link": j + 1} if linked and j is not None else {}),
                             "why": f"non-physical once refitted with the others: {why}"})
             self.excluded.add((t.cand.name, j))
             t.mask = t.mask & ~on
@@ -1015,7 +1092,19 @@ def _parabola(vals: np.ndarray, sse: np.ndarray, i: int) -> tuple[float, float]:
 
 def _score_row(s: Score) -> dict[str, Any]:
     return {"effect": s.name, "joints": [f"j{j + 1}" for j in s.joints], "explained": s.total_gain, "t": s.t,
-            "holdout_explained": s.holdout_gain, "coefficients": s.p}
+            "holdout_explained": s.holdout_gain, "coefficients": s.p} | ({"part": s.part} if s.part else {})
+
+
+def link_groups(cand: Candidate) -> np.ndarray | None:
+    """Link index (0-based) of each coefficient of a cross-joint effect made of per-link parts, else None.
+
+    A link's inertial change (mass_error's mass_jK, com_*_jK) acts on the torque of every joint proximal to the
+    link through that link's regressor alone: the link is the unit a mass error is selected, checked and withdrawn
+    by, as a joint is for an own-joint effect.
+    """
+    if cand.name not in LINK_GROUPED:
+        return None
+    return np.array([int(lab.rsplit("j", 1)[1]) - 1 for lab in cand.labels])
 
 
 def identifiable(std: np.ndarray, scales: np.ndarray) -> np.ndarray:

@@ -44,6 +44,15 @@ MAX_RESELECT = 3
 #: Cross-joint effects made of per-link parts (`link_groups`): selected link by link, with the link's mass, its
 #: centre-of-mass shift, or both, as options of their own (1, 3 or 4 coefficients against k per-joint gains).
 LINK_GROUPED = ("mass_error",)
+#: Effects that read a joint's channel as a linear map of what it measures (offset, gain, torque constant).
+SENSOR = ("sensor_offset", "sensor_gain", "current_constant", "drift")
+#: Weight factor of a joint whose reading failed the structure test, in the search (`Selector._weights`).
+OPAQUE_WEIGHT = 1e-4
+#: Structure test of a sensor effect (`Selector._structure`): the joint's remainder after it must not be explained,
+#: beyond this share (cross-validated, block t or Wilcoxon z >= MIN_T), by the probes of what a linear reading
+#: cannot take (the joint's own reading squared and cubed, the neighbours' readings, the joint's and neighbours'
+#: angles, one and two periods of the joint angle).
+STRUCTURE_GAIN = 0.05
 #: Cross-joint effects also offered as their physical parts (and, once selected, the rest on top): a payload's
 #: relative mass error alone and with the mass it has without a load, against one link's mass.
 PARTS = {"payload_error": (("rel",), ("rel", "dm"))}
@@ -222,6 +231,10 @@ class Selector:
         self.min_gain, self.min_t, self.max_steps = min_gain, min_t, max_steps
         self.relinearised = 0
         self.fitted_before_relinearising = False
+        #: The structure test's statistics at each check (joint, share explained, significance).
+        self.structure_log: list[dict[str, Any]] = []
+        #: Joints whose reading failed the structure test (0-based): muted in the search (`_weights`).
+        self.opaque: set[int] = set()
         #: (effect, joint or None) withdrawn as non-physical or by the held-out check: not offered again.
         self.excluded: set[tuple[str, int | None]] = set()
         self.on_step: Callable[[int], None] = lambda k: None  # progress: forward step k is being scored
@@ -238,6 +251,20 @@ class Selector:
         self.fit_rows = ~prep.holdout[prep.rows]
         scale = np.maximum(np.sqrt(np.mean(prep.measured**2, axis=0)), 1e-12)
         self.floor = 1e-9 * scale
+
+    def _weights(self, r: np.ndarray) -> np.ndarray:
+        """Selection weights (`weights_for`), with the joints whose reading failed the structure test muted.
+
+        A joint whose remainder keeps a non-linear reading's structure (`_structure`) gets OPAQUE_WEIGHT of its
+        weight in the search and the backward check: an effect acting on other joints as well (a link's mass, a
+        tilt) is then chosen and kept by what it explains at those, not by the part of that structure it can bend
+        to. An own-joint effect there is still judged on its joint's share (the weight cancels in it).
+        """
+        w = weights_for(r, self.fit_rows, self.floor)
+        if self.opaque:
+            w = w.copy()
+            w[sorted(self.opaque)] *= OPAQUE_WEIGHT
+        return w
 
     # --- cross-validation ------------------------------------------------------------------------------------
     def _prior(self, terms: list[Term], extra: list[tuple[Candidate, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
@@ -432,7 +459,7 @@ class Selector:
         for step in range(first, first + self.max_steps):
             self.on_step(step + 1)
             r = prep.measured - pred
-            w = weights_for(r[rows], self.fit_rows, self.floor)
+            w = self._weights(r[rows])
             self.grams.set_residual(r[rows])
             lam, mean = self._prior(terms, [])
             base_cv = self._cv([c for t in terms for c in t.cols], lam, mean, w)
@@ -601,7 +628,8 @@ class Selector:
         pred = self._fold_dahl(terms, pred, dropped)
         pred = self._simplify(terms, pred, dropped)  # a richer law turned coulomb may now sit beside another one
         pred = self._prune(terms, pred, dropped)
-        return self._physical(terms, pred, dropped)
+        pred = self._physical(terms, pred, dropped)
+        return self._structure(terms, pred, dropped)
 
     def _settle(self, terms: list[Term], pred: np.ndarray, steps: list[dict[str, Any]],
                 dropped: list[dict[str, Any]]) -> np.ndarray:
@@ -711,7 +739,7 @@ class Selector:
             if not terms:
                 break
             r = prep.measured - pred
-            w = weights_for(r[rows], self.fit_rows, self.floor)
+            w = self._weights(r[rows])
             worst = None
             for i, unit in self._units(terms):
                 t = terms[i]
@@ -951,6 +979,132 @@ class Selector:
             pred = self._backward(terms, pred, dropped)
             pred = self._prune(terms, pred, dropped)
         return pred
+
+    def structure_probes(self, pred: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray]:
+        """(nuisance [R, 2], probes [R, k]) at joint j on the subsample rows, each probe standardised.
+
+        A sensor that reads its joint's torque tau_j as a + (1 + e) tau_j leaves, once a and e are fitted, a
+        remainder that is noise. What a wrong linear reading leaves is structured, by the physics of each: a cubic
+        non-linearity or a saturation c tau_j³ leaves the part of tau_j³ not along tau_j (40 % of its variance for a
+        Gaussian-like tau_j); cross-talk c tau_k from a neighbour leaves tau_k less its mean (the part an offset
+        cannot take); a spring k (q_j - q0) or a cable pulled by q_k leaves the part of the angle the torque does not
+        follow; a ripple periodic in q_j, sin and cos of q_j. The nuisance columns (1, the joint's modelled reading)
+        are what the sensor effects themselves span.
+        """
+        prep = self.prep
+        rows = prep.rows
+        y = pred[rows]
+        q = prep.q[rows]
+        n = prep.dof
+        own = y[:, j]
+        z = (own - own.mean()) / max(float(own.std()), 1e-300)
+        cols = [z**2, z**3]
+        for k in (j - 1, j + 1):
+            if 0 <= k < n:
+                cols += [y[:, k], q[:, k]]
+        cols += [q[:, j], np.sin(q[:, j]), np.cos(q[:, j]), np.sin(2 * q[:, j]), np.cos(2 * q[:, j])]
+        P = np.column_stack(cols)
+        sd = P.std(axis=0)
+        keep = sd > 1e-12 * np.maximum(np.abs(P).max(axis=0), 1e-300)
+        P = (P[:, keep] - P[:, keep].mean(axis=0)) / sd[keep]
+        return np.column_stack([np.ones(len(rows)), own]), P
+
+    def _structure_stats(self, r: np.ndarray, N: np.ndarray, P: np.ndarray) -> tuple[float, float]:
+        """(share of the remainder r [R] the probes P explain beyond the nuisance N, significance) on CV folds."""
+        blk = self.prep.block[self.prep.rows]
+        B = self.grams.B
+
+        def cv(X: np.ndarray) -> np.ndarray:
+            G = np.zeros((B, X.shape[1], X.shape[1]))
+            h = np.zeros((B, X.shape[1]))
+            e = np.zeros(B)
+            np.add.at(G, blk, X[:, :, None] * X[:, None, :])
+            np.add.at(h, blk, X * r[:, None])
+            np.add.at(e, blk, r * r)
+            # A 1 % ridge: the angle probes are collinear over a short stretch and must not extrapolate wildly.
+            lam = 1e-2 * np.maximum(np.einsum("bii->i", G), 1e-300)
+            return self._cv_plain(G, h, e, lam)
+
+        base = cv(N)
+        full = cv(np.column_stack([N, P]))
+        fit = ~self.hold_b
+        return _stats(base, full, float(np.nansum(base[fit])))
+
+    def _cv_plain(self, G: np.ndarray, h: np.ndarray, e: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """Held-out SSE per fitting block of a fold-CV ridge fit (NaN for held-out blocks)."""
+        fit = ~self.hold_b
+        sse = np.full(len(e), np.nan)
+        for k in np.unique(self.fold_b[fit]):
+            test = self.fold_b == k
+            train = fit & ~test
+            th = solve(G[train].sum(axis=0), h[train].sum(axis=0), lam)
+            sse[test] = _bsse(G[test], h[test], e[test], th)
+        return sse
+
+    def _structure(self, terms: list[Term], pred: np.ndarray, dropped: list[dict[str, Any]]) -> np.ndarray:
+        """Withdraw sensor effects, and links' mass errors, where the remainder keeps a structure they cannot leave.
+
+        At every joint where a sensor offset, gain, torque constant or drift is named, and at the joints a link's
+        named mass error acts on (its contribution above the noise floor there), the remainder after the final
+        model is regressed on `structure_probes` (the nuisance columns in both fits): when the probes explain at
+        least STRUCTURE_GAIN of it on held-out folds, significantly, that joint's reading is not the rigid-body
+        torque plus noise — a non-linear sensor, cross-talk, a spring or a cable projects onto a gain, an offset or
+        a link's regressor without being one. Those effects are withdrawn (and not offered again), the joint is
+        muted in the search (`_weights`), and what remains there is reported as unexplained.
+        """
+        prep = self.prep
+        if prep.static or not terms:
+            return pred
+        noise2 = None if prep.noise is None else np.asarray(prep.noise, float) ** 2
+        units: list[tuple[int, np.ndarray, list[int], str]] = []  # (term, mask, joints tested, what)
+        for i, t in enumerate(terms):
+            if t.cand.name in SENSOR:
+                units += [(i, t.mask & (t.cand.coef_joint == j), [j], f"j{j + 1}") for j in sorted(t.joints())]
+            groups = link_groups(t.cand)
+            if groups is not None and noise2 is not None:
+                for k in sorted({int(k) for k in groups[t.mask]}):
+                    on = t.mask & (groups == k)
+                    ms = np.mean(self._contribution(t, on) ** 2, axis=0)
+                    units.append((i, on, [int(j) for j in np.flatnonzero(ms > noise2)], f"link {k + 1}"))
+        r = (prep.measured - pred)[prep.rows]
+        flagged: dict[int, tuple[float, float]] = {}
+        for j in sorted({j for _, _, js, _ in units for j in js} - self.opaque):
+            N, P = self.structure_probes(pred, j)
+            gain, z = self._structure_stats(r[:, j], N, P)
+            self.structure_log.append({"joint": f"j{j + 1}", "explained": gain, "t": z})
+            if gain >= STRUCTURE_GAIN and z >= self.min_t:
+                flagged[j] = (gain, z)
+        if not flagged:
+            return pred
+        for j in flagged:
+            self.opaque.add(j)
+            # No sensor effect is offered there again: the remainder says the reading is not of that kind.
+            self.excluded.update((c.name, j) for c in self.cands if c.name in SENSOR)
+        for i, on, js, what in units:
+            hit = [j for j in js if j in flagged]
+            if not hit:
+                continue
+            t = terms[i]
+            t.mask = t.mask & ~on
+            t.theta = np.where(t.mask, t.theta, 0.0)
+            linked = link_groups(t.cand) is not None
+            self.excluded.add((t.cand.name, int(what.split()[-1]) - 1 if linked else hit[0]))
+            gain, z = flagged[hit[0]]
+            where = ", ".join(f"j{j + 1}" for j in hit)
+            dropped.append({"effect": t.cand.name, "joints": [f"j{j + 1}" for j in hit],
+                            **({"link": int(what.split()[-1])} if linked else {}),
+                            "structure_explained": gain, "t": z,
+                            "why": f"withdrawn: what remains at {where} is not noise — its own reading's square and "
+                                   "cube, the neighbours' readings and the joint angles explain "
+                                   f"{100 * gain:.0f} % of it (>= {100 * STRUCTURE_GAIN:g} %): the reading there is "
+                                   "not the rigid-body torque read linearly, and "
+                                   + (f"a mass error of {what}" if linked else "a sensor effect")
+                                   + " would name a projection of something else"})
+        terms[:] = [t for t in terms if t.mask.any()]
+        w = self._weights((prep.measured - pred)[prep.rows])
+        pred = self.refine(terms, w) if terms else prep.nominal.copy()
+        pred = self._backward(terms, pred, dropped)
+        return self._prune(terms, pred, dropped)
 
     def _polish(self, terms: list[Term], pred: np.ndarray, points: int = 9) -> np.ndarray:
         """Refine grid parameters (Stribeck velocity, Dahl presliding distance, drift time constant) between points.

@@ -38,6 +38,8 @@ DIP_VS = (0.01, 0.02, 0.05, 0.1, 0.2)
 DECAYS = (1.0, 2.0)
 #: Shapes within this chi² of the best are kept (two standard errors on one shape parameter).
 DELTA_CHI2 = 4.0
+#: Block-bootstrap draws per accepted shape (`_block_bootstrap`).
+BOOTSTRAP_DRAWS = 200
 Z95 = 1.959964
 
 
@@ -128,21 +130,7 @@ def joint_shapes(prep: Prepared, terms: list[Any], residual: np.ndarray) -> dict
             structures += [(visc, (dd, vv)) for visc, _ in list(structures) for dd in DECAYS for vv in DIP_VS]
         for shape, v, (d, vs), (add_visc, dip) in ((a, b, c, e) for a in SHAPES for b in TRANSITIONS
                                                    for c in strib for e in structures):
-            s = sign_shape(q, shape, v)
-            cols, keys = [], []
-            if "coulomb" in laws:
-                cols.append(s)
-                keys.append(f"coulomb.j{j + 1}")
-                if dip is not None:
-                    cols.append(s * np.exp(-((np.abs(q) / dip[1]) ** dip[0])))
-                    keys.append(f"dip.j{j + 1}")
-            if "stribeck" in laws:
-                cols += [s, s * np.exp(-((np.abs(q) / vs) ** d))]
-                keys += [f"stribeck.fc_j{j + 1}", f"stribeck.dfs_j{j + 1}"]
-            if "viscous" in laws or add_visc:
-                cols.append(q)
-                keys.append(f"viscous.j{j + 1}")
-            X = np.stack(cols, axis=1) / f
+            X, keys = _design(q, laws, j, f, shape, v, d, vs, add_visc, dip)
             if np.linalg.matrix_rank(X) < X.shape[1]:
                 continue
             sse, coef, se_unit = _fit(X, y, keys)
@@ -176,11 +164,16 @@ def joint_shapes(prep: Prepared, terms: list[Any], residual: np.ndarray) -> dict
         accepted = [x for x in eligible if x.sse <= limit]
         twin = [x for x in accepted if _is_twin(x, vs0)]
         scale = np.sqrt(sigma2 * inflate)
+        boot = {id(x): _block_bootstrap(_design(q, laws, j, f, x.shape, x.v, x.decay, x.vs, x.extra_viscous,
+                                                x.dip), y, prep.block[rows][fit], prep.seed + j)
+                for x in accepted}
         params: dict[str, dict[str, float]] = {}
         for key in best.coef:
             having = [x for x in accepted if key in x.coef]
-            lo = min(x.coef[key] - Z95 * x.se[key] * scale for x in having)
-            hi = max(x.coef[key] + Z95 * x.se[key] * scale for x in having)
+            lo = min(min(x.coef[key] - Z95 * x.se[key] * scale, boot[id(x)].get(key, (np.inf, 0))[0])
+                     for x in having)
+            hi = max(max(x.coef[key] + Z95 * x.se[key] * scale, boot[id(x)].get(key, (0, -np.inf))[1])
+                     for x in having)
             params[key] = {"lo": float(lo), "hi": float(hi), "best": float(best.coef[key])}
         widths = sorted({x.v for x in accepted})
         out[j] = {"joint": f"j{j + 1}", "best_shape": best.shape, "best_transition": best.v,
@@ -188,6 +181,61 @@ def joint_shapes(prep: Prepared, terms: list[Any], residual: np.ndarray) -> dict
                   "accepted_shapes": sorted({x.shape for x in accepted}),
                   "accepted_transitions": [min(widths), max(widths)], "twin_shape_accepted": bool(twin),
                   "delta_chi2_twin": _twin_delta(fits, vs0, best, sigma2 * inflate), "params": params}
+    return out
+
+
+def _design(q: np.ndarray, laws: dict[str, Any], j: int, f: float, shape: str, v: float, d: float, vs: float,
+            add_visc: bool, dip: tuple[float, float] | None) -> tuple[np.ndarray, list[str]]:
+    """Columns [m, k] (channel unit per N·m, N·m·s/rad) and parameter keys of the named laws under one shape."""
+    s = sign_shape(q, shape, v)
+    cols, keys = [], []
+    if "coulomb" in laws:
+        cols.append(s)
+        keys.append(f"coulomb.j{j + 1}")
+        if dip is not None:
+            cols.append(s * np.exp(-((np.abs(q) / dip[1]) ** dip[0])))
+            keys.append(f"dip.j{j + 1}")
+    if "stribeck" in laws:
+        cols += [s, s * np.exp(-((np.abs(q) / vs) ** d))]
+        keys += [f"stribeck.fc_j{j + 1}", f"stribeck.dfs_j{j + 1}"]
+    if "viscous" in laws or add_visc:
+        cols.append(q)
+        keys.append(f"viscous.j{j + 1}")
+    return np.stack(cols, axis=1) / f, keys
+
+
+def _block_bootstrap(design: tuple[np.ndarray, list[str]], y: np.ndarray, block: np.ndarray, seed: int,
+                     n_boot: int = BOOTSTRAP_DRAWS) -> dict[str, tuple[float, float]]:
+    """95 % percentile interval per parameter key of the shape's least-squares fit, time blocks resampled.
+
+    What a shape leaves of a friction law it does not have (a hysteresis loop, a LuGre transient, a thermal
+    drift of the level) is not noise: it changes from one stretch of motion to the next and biases the levels by
+    more than the residual's variance says. Refitting on the fitting blocks drawn with replacement carries that
+    block-to-block change into the interval.
+    """
+    X, keys = design
+    ids, inv = np.unique(block, return_inverse=True)
+    if len(ids) < 4:
+        return {}
+    k = X.shape[1]
+    G = np.zeros((len(ids), k, k))
+    h = np.zeros((len(ids), k))
+    np.add.at(G, inv, X[:, :, None] * X[:, None, :])
+    np.add.at(h, inv, X * y[:, None])
+    rng = np.random.default_rng([seed, 17])
+    counts = np.stack([np.bincount(rng.integers(0, len(ids), len(ids)), minlength=len(ids)) for _ in range(n_boot)])
+    Gs = np.einsum("db,bij->dij", counts, G)
+    hs = np.einsum("db,bi->di", counts, h)
+    ok = np.linalg.cond(Gs) < 1e12
+    if ok.sum() < n_boot // 2:
+        return {}
+    D = np.linalg.solve(Gs[ok], hs[ok][:, :, None])[:, :, 0]
+    out = {key: (float(np.percentile(D[:, i], 2.5)), float(np.percentile(D[:, i], 97.5)))
+           for i, key in enumerate(keys)}
+    fc, dfs = (f"stribeck.fc_j{keys[0].rsplit('j', 1)[1]}", f"stribeck.dfs_j{keys[0].rsplit('j', 1)[1]}")
+    if fc in keys and dfs in keys:  # the breakaway level fs = fc + dfs
+        fs = D[:, keys.index(fc)] + D[:, keys.index(dfs)]
+        out[fc.replace("fc_", "fs_")] = (float(np.percentile(fs, 2.5)), float(np.percentile(fs, 97.5)))
     return out
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from service.diagnosis.api import diagnose
+from service.diagnosis.shape import Z95, _block_bootstrap
 from service.robots import get_robot
 from service.sim.effects import parse_effects
 from service.sim.scenarios.moving import excitation
@@ -72,3 +73,26 @@ def test_true_sensor_gain_passes_the_structure_test(iiwa7):
     assert next(p["value"] for p in report.effect("sensor_gain")["params"] if p["key"] == "j4") == \
         pytest.approx(1.03, rel=0.003)
     assert report.verdict == "explained"
+
+
+def test_block_bootstrap_interval_carries_block_to_block_misfit():
+    """y = (1 + b_block) s + noise: a level that changes from one stretch of motion to the next (what a shape leaves
+    of a law it lacks). The least-squares interval from the residual's variance is far too narrow; the interval
+    from resampling blocks covers the mean level, and on white noise alone it matches the analytic width."""
+    rng = np.random.default_rng(0)
+    blocks, per = 40, 100
+    block = np.repeat(np.arange(blocks), per)
+    s = np.tanh(rng.standard_normal(blocks * per) * 3)
+    X = s[:, None]
+    noise = 0.01 * rng.standard_normal(len(s))
+    se_unit = 1.0 / np.sqrt(s @ s)
+    white = _block_bootstrap((X, ["coulomb.j1"]), s + noise, block, 1)["coulomb.j1"]
+    assert (white[1] - white[0]) / 2 == pytest.approx(Z95 * 0.01 * se_unit, rel=0.35)
+    drift = 0.05 * rng.standard_normal(blocks)[block]
+    y = (1.0 + drift) * s + noise
+    coef = float(X[:, 0] @ y) * se_unit**2
+    sigma = float(np.std(y - coef * s))
+    analytic = Z95 * sigma * se_unit
+    lo, hi = _block_bootstrap((X, ["coulomb.j1"]), y, block, 1)["coulomb.j1"]
+    assert (hi - lo) / 2 > 3 * analytic
+    assert lo <= 1.0 + drift[::per].mean() <= hi

@@ -4,7 +4,8 @@ The endpoint is a plain ASGI callable (no per-message Starlette or pydantic work
 frame with orjson or msgpack, checks it with plain Python and numpy, runs the session's estimator step and puts
 the encoded answer on the session's bounded `OutQueue`; a sender task writes the queue to the socket. Hello
 errors close the socket with code 4000 + the HTTP status of the error (4404 unknown robot or version, 4422 bad
-hello); a bad sample gets an error frame and the session stays open.
+hello); a bad sample gets an error frame and the session stays open. The lean stream port (service.api.leanws)
+runs this same endpoint behind picows, with its own transport label.
 """
 
 from __future__ import annotations

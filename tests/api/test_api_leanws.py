@@ -173,6 +173,21 @@ def test_a_burst_beyond_the_read_ahead_is_answered_in_order(live):
     assert len({tuple(a["wrench"]) for a in answers}) == 1
 
 
+@pytest.mark.parametrize("framing", ["json", "msgpack"])
+def test_the_python_client_streams_on_the_lean_port_as_on_the_http_port(live, framing):
+    """clients.stream.StreamClient with the lean port as its base URL: the same estimates, the same tare."""
+    from clients.stream import StreamClient
+
+    got = {}
+    for name, base in live.ports.items():
+        with StreamClient(base, "iiwa7", rate_hz=1000, framing=framing) as s:
+            first = s.estimate({"q": Q, "tau": TAU}, timeout=WAIT_S)
+            s.tare()
+            tared = s.estimate({"q": Q, "tau": [v + 1.0 for v in TAU]}, timeout=WAIT_S)
+        got[name] = (first.wrench, tared.wrench, tared.tared)
+    assert got[TRANSPORT] == got["websocket"] and got[TRANSPORT][2] is True
+
+
 def test_fragmented_message_is_one_sample(live):
     with connect(live.ports[TRANSPORT] + STREAM) as ws:
         ws.send(json.dumps({"type": "hello", "deadline_s": 0}))

@@ -320,6 +320,7 @@ def _finite_sum(est: Any, contact: Any) -> bool:
     NaN or Inf anywhere (an unobservable component's legitimate NaN too) or an overflow of the squares gives a
     non-finite sum: False, and the element-wise checks decide.
     """
+    arrays: tuple[Any, ...]
     if contact is None:
         arrays = (est.wrench, est.sigma, est.tau_ext)
     else:

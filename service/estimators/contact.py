@@ -421,13 +421,13 @@ class ContactSolver:
         L = self.length_m
         kern = self._kernels
         if kern is not None:
-            x = np.empty(m)
+            xs = np.empty(m)
             noise = np.empty(m)
             observable = np.empty(m, dtype=bool)
             rank, weak_any, full, weakest_gain = kern.contact_one(P, s, Qt, kernels.writable(tau_ext), L, self.weak_m,
-                                                                  self.damping2, values, x, noise, observable)
+                                                                  self.damping2, values, xs, noise, observable)
             last = max(rank - 1, 0)
-            return _contact_answer(self.spec, self.components, x[None] if values or not full else None,
+            return _contact_answer(self.spec, self.components, xs[None] if values or not full else None,
                                    self._all_observable if full else observable[None], np.array([rank]),
                                    noise[None], Qt[last][None], np.array([weakest_gain]),
                                    np.array([weak_any or rank < self.generic_rank]), L, None)
@@ -451,7 +451,7 @@ class ContactSolver:
         else:
             observable = (Q[:, rank:] ** 2).sum(axis=1) < _OBSERVABLE_TOLERANCE
             full = bool(observable.all())
-        x = None
+        x: np.ndarray | None = None
         if values or not full:
             x = Qk @ (gain * (P[:, :k].T @ tau_ext))
             if m == 6:

@@ -117,6 +117,7 @@ class JacobianSolver:
         U, s, Vt = svd_full(J) if svd is None else svd
         if self._kernels is not None:
             F, sigma = self._compiled(U, s, Vt, tau_ext, flags, True)
+            assert F is not None
             return F, self._padded(s), U, flags, sigma
         k = self.k
         s = self._padded(s)
@@ -157,8 +158,10 @@ class JacobianSolver:
         want_sigma = self.intervals is not None
         tau = kernels.writable(np.asarray(tau, dtype=np.float64))
         flags = kernels.writable(np.asarray(flags, dtype=np.int64))
-        self._kernels.jacobian_rows(U, s, Vt, tau, flags, self.damping2, self.k, self._scale, self._rho_ref, want_F,
-                                    want_sigma, F, sigma, gain)
+        kern = self._kernels
+        assert kern is not None
+        kern.jacobian_rows(U, s, Vt, tau, flags, self.damping2, self.k, self._scale, self._rho_ref, want_F, want_sigma,
+                           F, sigma, gain)
         return (F if want_F else None), (sigma if want_sigma else None)
 
     def _one_flags(self, fsvd: FlangeSVD) -> np.ndarray:

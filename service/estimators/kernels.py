@@ -53,8 +53,9 @@ def _build() -> Any:
         return _compile(numba, cache=True)
     except Exception:  # noqa: BLE001 - no writable cache beside the package or in the home directory
         pass
-    if not numba.config.CACHE_DIR:  # a read-only image: the temporary directory (the deployment's /tmp volume)
-        numba.config.CACHE_DIR = os.path.join(tempfile.gettempdir(), "wrench-numba")
+    config = numba.config
+    if not getattr(config, "CACHE_DIR", ""):  # a read-only image: the temporary directory (the deployment's /tmp)
+        setattr(config, "CACHE_DIR", os.path.join(tempfile.gettempdir(), "wrench-numba"))  # noqa: B010
         try:
             return _compile(numba, cache=True)
         except Exception:  # noqa: BLE001

@@ -314,15 +314,18 @@ def test_library_effect_beside_an_out_of_library_disturbance(iiwa7):
 
 @dataclasses.dataclass(frozen=True)
 class _MotorMeshRipple:
-    """tau_k += amp_k sin(2 gear_k q_k + phase_k): two mesh cycles per motor turn (the selftest's earlier probe).
+    """channel_k += amp_k sin(m gear_k q_k + phase_k), m cycles per motor turn (`cycles_per_motor_turn`).
 
-    On heavy6's 50 Hz heavy-payload recording that period is past what the sample rate resolves, so the diagnosis
-    offers no gear ripple there: it stays outside the library.
+    `random` draws amp and phase as the selftest's earlier out-of-library probe did (two cycles per motor turn), so a
+    selftest stream drawn with it reproduces those cases. Three cycles per motor turn is a period the diagnosis does
+    not offer (it offers one and two): outside the library.
     """
 
     amp: np.ndarray
     z: np.ndarray
     phase: np.ndarray
+
+    cycles_per_motor_turn = 3.0
 
     @staticmethod
     def random(robot, rng):
@@ -330,7 +333,8 @@ class _MotorMeshRipple:
 
         gear = robot.sensing.gear_ratio
         ratio = np.asarray(gear, float) if gear is not None else rng.uniform(80.0, 160.0, robot.dof)
-        return _MotorMeshRipple(amp=rng.uniform(0.002, 0.01, robot.dof) * channel_range(robot), z=2.0 * ratio,
+        return _MotorMeshRipple(amp=rng.uniform(0.002, 0.01, robot.dof) * channel_range(robot),
+                                z=_MotorMeshRipple.cycles_per_motor_turn * ratio,
                                 phase=rng.uniform(0, 2 * np.pi, robot.dof))
 
     def signal(self, rec):
@@ -339,10 +343,10 @@ class _MotorMeshRipple:
 
 @pytest.mark.slow
 def test_heldout_confirmation_withdraws_projections_of_a_ripple(monkeypatch):
-    """heavy6 repeating one working trajectory with a motor-side mesh ripple its sample rate does not resolve
-    (selftest seed 2, out-of-library case 33, drawn with the mesh ripple as the out-of-library probe): friction,
-    hysteresis, offset and viscous columns fit a few % of the ripple, significantly on the fitting blocks because
-    every repetition shows the same ripple; the held-out confirmation withdraws them."""
+    """heavy6 repeating one working trajectory with a ripple three times per motor turn, a period the library does
+    not offer (selftest seed 2, out-of-library case 33 of the earlier mesh-ripple probe): friction, hysteresis,
+    offset and viscous columns fit a few % of the ripple, significantly on the fitting blocks because every
+    repetition shows the same ripple; the held-out confirmation withdraws them."""
     import service.diagnosis.api as api
     import service.diagnosis.selftest as selftest
     from service.diagnosis.selftest import case_recording, draw_case
@@ -359,3 +363,28 @@ def test_heldout_confirmation_withdraws_projections_of_a_ripple(monkeypatch):
     assert any(d["why"].startswith("withdrawn") for d in report.data["selection"]["dropped"])
     monkeypatch.setattr(api, "WITHDRAW_FRACTION", 0.0)
     assert diagnose(real, draw.robot, seed=33).named != []
+
+
+@pytest.mark.slow
+def test_motor_side_ripple_on_the_slow_heavy_arm(monkeypatch):
+    """The same heavy6 case with the ripple twice per motor turn (2 x its stated gear ratios): heavy6 moves slowly
+    enough for its 50 Hz recording to resolve 640 cycles per joint turn, and the ripple is named at every revolute
+    joint with its period and amplitude (N·m = A x K_T x gear)."""
+    import service.diagnosis.selftest as selftest
+    from service.diagnosis.selftest import case_recording, draw_case
+
+    monkeypatch.setattr(selftest, "PeriodicDisturbance", _MotorMeshRipple)
+    monkeypatch.setattr(_MotorMeshRipple, "cycles_per_motor_turn", 2.0)
+    rng = np.random.default_rng([2, 2024])
+    for _ in range(33):
+        draw_case(rng, True)
+    draw = draw_case(rng, True)
+    real, _ = case_recording(draw)
+    report = diagnose(real, draw.robot, seed=33)
+    assert report.named == ["gear_ripple"]
+    p = {q["key"]: q for q in report.effect("gear_ripple")["params"]}
+    true_Nm = draw.hidden[0].amp * draw.robot.sensing.current_to_torque
+    for k in np.flatnonzero(~np.asarray(draw.robot.is_prismatic)):
+        assert p[f"cycles_per_rev_j{k + 1}"]["value"] == pytest.approx(draw.hidden[0].z[k])
+        lo, hi = p[f"amplitude_j{k + 1}"]["ci95"]
+        assert lo <= true_Nm[k] <= hi

@@ -4,7 +4,8 @@
 
 The first frame (the hello) gets `{"type": "session"}`; every later frame comes back as an answer frame carrying
 the sample's own fields (`{"type":"answer",` + the sample without its opening brace): no estimate, no parsing.
-picows is not a dependency of the project: bench_streaming.py installs nothing and skips this row without it.
+picows is a dependency of the serve extra (the lean stream port, service/api/leanws.py); bench_streaming.py skips
+this row where it does not import.
 """
 
 from __future__ import annotations

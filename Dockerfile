@@ -1,6 +1,6 @@
 # syntax=docker/dockerfile:1
 # The estimation service: `docker build -t wrench .` then
-#   docker run --rm -p 127.0.0.1:8000:8000 -p 127.0.0.1:50051:50051 wrench
+#   docker run --rm -p 127.0.0.1:8000:8000 -p 127.0.0.1:8001:8001 -p 127.0.0.1:50051:50051 wrench
 # Runtime = the `serve` extra only (FastAPI, uvicorn, onnxruntime, Pinocchio, gRPC; no torch), a non-root user,
 # one uvicorn worker per container (scale with replicas). The shipped bundles are baked in at /models; mount a
 # registry volume over /models (read-only) to serve others. Without a registry to pull from, pass a local base:
@@ -45,10 +45,11 @@ ENV PATH=/opt/venv/bin:$PATH \
     WRENCH_REGISTRY=/models \
     WRENCH_HOST=0.0.0.0 \
     WRENCH_PORT=8000 \
-    WRENCH_GRPC_PORT=50051
+    WRENCH_GRPC_PORT=50051 \
+    WRENCH_STREAM_PORT=8001
 USER 10001
 WORKDIR /tmp
-EXPOSE 8000 50051
+EXPOSE 8000 8001 50051
 HEALTHCHECK --interval=15s --timeout=3s --start-period=30s --retries=3 \
   CMD ["python3", "-c", "import os, sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:' + os.environ.get('WRENCH_PORT', '8000') + '/healthz', timeout=2).status != 200)"]
 # Host and ports come from WRENCH_HOST / WRENCH_PORT / WRENCH_GRPC_PORT (the healthcheck reads WRENCH_PORT too).

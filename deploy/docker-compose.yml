@@ -14,6 +14,7 @@ services:
       WRENCH_JOINT_LIMIT_POLICY: flag
     ports:
       - "127.0.0.1:8000:8000"
+      - "127.0.0.1:8001:8001"
       - "127.0.0.1:50051:50051"
     healthcheck:
       test: ["CMD", "python3", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/readyz', timeout=2).status != 200)"]

@@ -48,6 +48,9 @@ spec:
             - name: grpc
               containerPort: 50051
               protocol: TCP
+            - name: stream
+              containerPort: 8001
+              protocol: TCP
           envFrom:
             - configMapRef:
                 name: wrench-config

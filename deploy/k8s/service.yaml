@@ -18,6 +18,10 @@ spec:
       port: 8000
       targetPort: http
       protocol: TCP
+    - name: stream
+      port: 8001
+      targetPort: stream
+      protocol: TCP
     - name: grpc
       port: 50051
       targetPort: grpc

@@ -57,6 +57,12 @@ def test_manifests_wire_up():
     assert svc["spec"]["sessionAffinity"] == "ClientIP"
     assert svc["spec"]["selector"] == dep["spec"]["selector"]["matchLabels"]
     assert {p["targetPort"] for p in svc["spec"]["ports"]} == {p["name"] for p in c["ports"]}
+    # the ports the image serves (its WRENCH_*_PORT defaults) are the ones it exposes and the pod declares
+    dockerfile = (ROOT / "Dockerfile").read_text()
+    exposed = {int(x) for x in re.search(r"^EXPOSE (.+)$", dockerfile, re.M).group(1).split()}
+    served = {name: int(v) for name, v in re.findall(r"WRENCH_(PORT|GRPC_PORT|STREAM_PORT)=(\d+)", dockerfile)}
+    assert served == {"PORT": 8000, "GRPC_PORT": 50051, "STREAM_PORT": 8001}
+    assert exposed == set(served.values()) == {p["containerPort"] for p in c["ports"]}
     hpa = k["HorizontalPodAutoscaler"]
     assert hpa["spec"]["scaleTargetRef"] == {"apiVersion": "apps/v1", "kind": "Deployment",
                                              "name": dep["metadata"]["name"]}
@@ -104,7 +110,7 @@ def test_network_policy_admits_only_the_service_ports():
         assert rule["from"] and rule["ports"], rule
         assert all(p["port"] in ports and p["protocol"] == "TCP" and "endPort" not in p for p in rule["ports"]), rule
     admitted = {p["port"] for rule in pol["ingress"] for p in rule["ports"]}
-    assert admitted == set(ports) == {"http", "grpc"}
+    assert admitted == set(ports) == {"http", "stream", "grpc"}
     monitoring = [r for r in pol["ingress"] if any(
         f.get("namespaceSelector", {}).get("matchLabels") == {"kubernetes.io/metadata.name": "monitoring"}
         for f in r["from"])]

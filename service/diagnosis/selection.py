@@ -49,10 +49,14 @@ SENSOR = ("sensor_offset", "sensor_gain", "current_constant", "drift")
 #: Weight factor of a joint whose reading failed the structure test, in the search (`Selector._weights`).
 OPAQUE_WEIGHT = 1e-4
 #: Structure test of a sensor effect (`Selector._structure`): the joint's remainder after it must not be explained,
-#: beyond this share (cross-validated, block t or Wilcoxon z >= MIN_T), by the probes of what a linear reading
+#: beyond this share (cross-validated), by the probes of what a linear reading
 #: cannot take (the joint's own reading squared and cubed, the neighbours' readings, the joint's and neighbours'
 #: angles, one and two periods of the joint angle).
 STRUCTURE_GAIN = 0.05
+#: ... and with a block t or Wilcoxon z of at least STRUCTURE_T: the test guards a name already chosen (a miss
+#: names a wrong effect, a false alarm leaves a joint unexplained), at two standard errors (95 %, one-sided 98 %)
+#: rather than the selection's MIN_T; the remainder of a saturating reading sits in the blocks of largest torque.
+STRUCTURE_T = 2.0
 #: Cross-joint effects also offered as their physical parts (and, once selected, the rest on top): a payload's
 #: relative mass error alone and with the mass it has without a load, against one link's mass.
 PARTS = {"payload_error": (("rel",), ("rel", "dm"))}
@@ -1047,10 +1051,10 @@ class Selector:
         At every joint where a sensor offset, gain, torque constant or drift is named, and at the joints a link's
         named mass error acts on (its contribution above the noise floor there), the remainder after the final
         model is regressed on `structure_probes` (the nuisance columns in both fits): when the probes explain at
-        least STRUCTURE_GAIN of it on held-out folds, significantly, that joint's reading is not the rigid-body
-        torque plus noise — a non-linear sensor, cross-talk, a spring or a cable projects onto a gain, an offset or
-        a link's regressor without being one. Those effects are withdrawn (and not offered again), the joint is
-        muted in the search (`_weights`), and what remains there is reported as unexplained.
+        least STRUCTURE_GAIN of it on held-out folds (block t or z >= STRUCTURE_T), that joint's reading is not the
+        rigid-body torque plus noise — a non-linear sensor, cross-talk, a spring or a cable projects onto a gain, an
+        offset or a link's regressor without being one. Those effects are withdrawn (and not offered again), the
+        joint is muted in the search (`_weights`), and what remains there is reported as unexplained.
         """
         prep = self.prep
         if prep.static or not terms:
@@ -1072,7 +1076,7 @@ class Selector:
             N, P = self.structure_probes(pred, j)
             gain, z = self._structure_stats(r[:, j], N, P)
             self.structure_log.append({"joint": f"j{j + 1}", "explained": gain, "t": z})
-            if gain >= STRUCTURE_GAIN and z >= self.min_t:
+            if gain >= STRUCTURE_GAIN and z >= STRUCTURE_T:
                 flagged[j] = (gain, z)
         if not flagged:
             return pred

@@ -22,9 +22,11 @@ cannot, so when the first session of a model opens, `batch_saving` times its est
 sample alone and per sample of a batch of `GAIN_BATCH` (least of `GAIN_REPEATS` interleaved runs each,
 `GAIN_BUDGET_S` at most after one run of each; once per loaded model); only a model
 whose batch saves at least `MIN_SAVING_S` per sample is batched: a batched sample also pays for its future, its
-wake-up and its answer from a row of the batch (measured: about 10-20 µs more than a sample alone besides the
-estimate and contact stage). The others answer every sample alone and their sessions state a window of 0. The
-saving is the `wrench_batch_saving_seconds` gauge.
+wake-up and its answer's checks on a row of the batch (iiwa7 pfem-1, 2026-12-25: a batched sample cost 27-41 µs
+more CPU than one alone while its estimate and contact stage measured 6-19 µs cheaper, so about 35-60 µs of other
+costs; benchmarks/RESULTS.md "Cross-session batching"). The
+others answer every sample alone and their sessions state a window of 0. The saving is the
+`wrench_batch_saving_seconds` gauge.
 
 Numbers are unchanged: estimators compute each row of a batch independently (the tests compare streamed
 answers with `estimate` on each sample alone, bit for bit). Only samples with the same set of channels are
@@ -52,7 +54,7 @@ METRICS_FLUSH_EVERY = 256
 #: saving per sample (s) of the estimate and contact stage in a batch for which a model is batched.
 GAIN_BATCH = 8
 GAIN_REPEATS = 15
-MIN_SAVING_S = 15e-6
+MIN_SAVING_S = 50e-6
 GAIN_BUDGET_S = 0.05
 
 Result = tuple[WrenchEstimate, int, float]  # (estimate, row of this sample, seconds it waited in the window)

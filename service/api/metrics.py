@@ -90,7 +90,7 @@ class Metrics:
             buckets=BATCH_WAIT_BUCKETS, registry=r)
         self.batch_saving_seconds = Gauge(
             "wrench_batch_saving_seconds", "Cross-session batching: measured time of a sample's estimate and contact "
-            "stage alone minus that of a sample in a batch of 8 (models that save less than 15 µs are not "
+            "stage alone minus that of a sample in a batch of 8 (models that save less than 50 µs are not "
             "batched)", ["robot", "kind"], registry=r)
         self.estimates = Counter("wrench_estimates_total", "Samples estimated (HTTP, gRPC unary, streams)",
                                  ["robot", "kind", "transport"], registry=r)

@@ -20,10 +20,10 @@ Where it pays (`batch_models: measured`, the default): a batch is not cheaper fo
 path of an estimator may share work with the contact stage (one Jacobian and SVD for both) that a row of a batch
 cannot, so when the first session of a model opens, `batch_saving` times its estimator plus contact stage for one
 sample alone and per sample of a batch of `GAIN_BATCH` (least of `GAIN_REPEATS` interleaved runs each,
-`GAIN_BUDGET_S` at most after one run of each; once per loaded model); only a model
+after `GAIN_WARMUP` untimed runs, `GAIN_BUDGET_S` at most after three; once per loaded model); only a model
 whose batch saves at least `MIN_SAVING_S` per sample is batched: a batched sample also pays for its future, its
-wake-up and its answer's checks on a row of the batch (iiwa7 pfem-1, 2026-12-25: a batched sample cost 27-41 µs
-more CPU than one alone while its estimate and contact stage measured 6-19 µs cheaper, so about 35-60 µs of other
+wake-up and its answer's checks on a row of the batch (iiwa7 pfem-1, 2026-12-25: a batched sample cost 24-55 µs
+more CPU than one alone while its estimate and contact stage measured 6-19 µs cheaper, so about 30-75 µs of other
 costs; benchmarks/RESULTS.md "Cross-session batching"). The
 others answer every sample alone and their sessions state a window of 0. The saving is the
 `wrench_batch_saving_seconds` gauge.
@@ -55,7 +55,8 @@ METRICS_FLUSH_EVERY = 256
 GAIN_BATCH = 8
 GAIN_REPEATS = 15
 MIN_SAVING_S = 50e-6
-GAIN_BUDGET_S = 0.05
+GAIN_BUDGET_S = 0.1
+GAIN_WARMUP = 3
 
 Result = tuple[WrenchEstimate, int, float]  # (estimate, row of this sample, seconds it waited in the window)
 
@@ -259,9 +260,10 @@ def batch_saving(estimate: Any, contact: Any, one: JointInputs, n: int = GAIN_BA
             for i in range(n):
                 contact.answer(_row_view(est, i), q)
 
+    for _ in range(GAIN_WARMUP):  # first calls of a batch shape are slow (allocation, an ONNX run's planning)
+        alone()
+        batch()
     start = clock()
-    alone()
-    batch()
     t_alone = t_batch = math.inf
     for i in range(repeats):  # interleaved: a change of the machine's load meets both sides
         t0 = clock()
@@ -270,7 +272,7 @@ def batch_saving(estimate: Any, contact: Any, one: JointInputs, n: int = GAIN_BA
         batch()
         t2 = clock()
         t_alone, t_batch = min(t_alone, t1 - t0), min(t_batch, t2 - t1)
-        if i >= 1 and t2 - start > GAIN_BUDGET_S:  # a slow model: fewer runs, the event loop waits for them
+        if i >= 2 and t2 - start > GAIN_BUDGET_S:  # a slow model: fewer runs, the event loop waits for them
             break
     return t_alone - t_batch / n
 

@@ -38,7 +38,7 @@ TAU = [1.0, -20.0, 2.0, 6.0, -5.0, 1.5, 0.2]
 
 async def one_run(version: str, window_us: float, models: str, sessions: int, seconds: float,
                   staggered: bool) -> dict:
-    settings = Settings(preload=False, batch_window_us=window_us, batch_models=models)
+    settings = Settings.model_validate({"preload": False, "batch_window_us": window_us, "batch_models": models})
     state = ServiceState(settings, Registry(ROOT / "models", None))
     hello = {"type": "hello", "version": version, "rate_hz": 1000, "deadline_s": 0}
     ss = [StreamSession(state, "iiwa7", hello, "websocket") for _ in range(sessions)]

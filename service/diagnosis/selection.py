@@ -58,8 +58,9 @@ STRUCTURE_GAIN = 0.05
 #: rather than the selection's MIN_T; the remainder of a saturating reading sits in the blocks of largest torque.
 STRUCTURE_T = 2.0
 #: Cross-joint effects also offered as their physical parts (and, once selected, the rest on top): a payload's
-#: relative mass error alone and with the mass it has without a load, against one link's mass.
-PARTS = {"payload_error": (("rel",), ("rel", "dm"))}
+#: relative mass error alone and with the mass it has without a load; the body at the flange without a load (its
+#: mass, and with its first moment), as a link is offered with its mass and its centre of mass.
+PARTS = {"payload_error": (("rel",), ("rel", "dm"), ("dm",), ("dm", "dm_dx", "dm_dy", "dm_dz"))}
 #: Effects that only change what the encoders read (the restart after re-linearising keeps them).
 ENCODER = ("elasticity", "zero_offset")
 N_BOOT = 200

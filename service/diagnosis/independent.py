@@ -137,6 +137,9 @@ def _pairs(effect: dict[str, Any], robot: Any, factor: np.ndarray) -> list[tuple
         for j in effect["joints"]:
             out += [("sensor_gain", f"j{j}", pr["gain_error"], lambda v: v - 1.0),
                     ("current_constant", f"kt_j{j}", pr["gain_error"], lambda v: 1.0 / (1.0 + v) - 1.0)]
+    elif cls == "gear_ripple":
+        for j in effect["joints"]:
+            out.append(("gear_ripple", f"amplitude_j{j}", pr["amplitude_Nm"], same))
     elif cls == "base_tilt":
         out.append(("base_tilt", "deg", pr["angle_rad"], np.deg2rad))
     elif cls == "link_inertial":
@@ -210,8 +213,8 @@ def _rate(k: int, m: int) -> float:
 def summarise(scores: list[CaseScore], vocabulary: bool = False) -> dict[str, Any]:
     """The measures of a list of scored cases.
 
-    vocabulary=True counts as in-library only the classes the diagnosis has a name for (the generator counts gear
-    ripple in; the diagnosis has no ripple model).
+    vocabulary=True counts as in-library only the classes the diagnosis has a name for (`CLASS_NAMES`): today every
+    class the generator counts in, so both give the same figures unless the generator adds a class.
     """
 
     def inlib(c: CaseScore) -> list[bool]:
@@ -272,10 +275,14 @@ def markdown(result: dict[str, Any], command: str) -> str:
         met = "–" if target is None else ("yes" if np.isfinite(v) and v >= target else "no")
         out.append(f"| {name} | {pct(v)} ({extra}) | {'' if target is None else '>= ' + pct(target)} | {met} |")
     v = s["by_vocabulary"]
-    out += ["", "Counting as in-library only the classes the diagnosis has a model for (gear ripple out): "
-            f"top {pct(v['top'])} ({v['top_cases']} cases), precision {pct(v['precision'])}, recall "
-            f"{pct(v['recall'])} ({v['true_units']} units), 'unexplained' {pct(v['unexplained'])} and no false name "
-            f"{pct(v['no_false_name'])} ({v['out_of_library_cases']} out-of-library cases)."]
+    uncounted = sorted({k for c in result["cases"] for k, i in zip(c["classes"], c["in_library"], strict=True)
+                        if i and k not in CLASS_NAMES})
+    if uncounted:  # the generator counts in a class the diagnosis has no name for
+        out += ["", f"Counting as in-library only the classes the diagnosis has a name for ({', '.join(uncounted)} "
+                "out): "
+                f"top {pct(v['top'])} ({v['top_cases']} cases), precision {pct(v['precision'])}, recall "
+                f"{pct(v['recall'])} ({v['true_units']} units), 'unexplained' {pct(v['unexplained'])} and no false "
+                f"name {pct(v['no_false_name'])} ({v['out_of_library_cases']} out-of-library cases)."]
     out += ["", "| recipe | in vocabulary | cases | units found |", "|---|---|---|---|"]
     for r, d in sorted(s["by_recipe"].items()):
         found = f"{d['found']}/{d['units']}" if d["in_library"] else "–"

@@ -4,7 +4,8 @@ A gear train does not transmit torque uniformly over a turn: tooth meshing, the 
 harmonic drive and the eccentricity of the output bearing add a torque periodic in the angle, z cycles per joint
 revolution. Joint-side ripple has a few cycles per joint turn (RIPPLE_JOINT_CYCLES); motor-side ripple (the wave
 generator's two flexings per motor turn, motor cogging) has the gear ratio times one or two (RIPPLE_MOTOR_MULTIPLES)
-cycles per joint turn, offered only where the robot's description states its gear ratios (`sensing.gear_ratio`).
+cycles per joint turn: with the gear ratio the robot's description states (`sensing.gear_ratio`), else with each
+standard strain-wave gear ratio (HD_CATALOGUE_RATIOS; the fitted period then names the ratio).
 The plausible scale of each coefficient is RIPPLE_SCALE of the joint's effort limit, the order of the ripple commonly
 quoted for harmonic drives (0.5-3 % of the rated torque; no datasheet value of the robot is read): it sets the weak
 prior and the bound of 10 scales beyond which a fit is not physical (`plausible`).
@@ -42,6 +43,10 @@ if TYPE_CHECKING:
 RIPPLE_JOINT_CYCLES = (1, 2, 3, 4, 5, 6, 7, 8)
 #: Motor-side cycles per motor revolution (times the gear ratio: cycles per joint revolution).
 RIPPLE_MOTOR_MULTIPLES = (1, 2)
+#: Standard strain-wave (harmonic drive) gear ratios, tried where a joint's ratio is not stated: the ratio options
+#: 30, 50, 80, 100, 120, 160 of Harmonic Drive Systems' cup-type gear units (CSF/CSG), the drives of most
+#: torque-sensing arms.
+HD_CATALOGUE_RATIOS = (30.0, 50.0, 80.0, 100.0, 120.0, 160.0)
 #: Plausible size of each coefficient: this fraction of the joint's effort limit (0.5-3 % of rated is typical).
 RIPPLE_SCALE = 0.01
 #: Degree of the polynomial in q_k whose span counts as "smooth over the travel".
@@ -59,24 +64,35 @@ MOVING_RAD_S = 1e-3
 
 
 def cycle_grid(gear_ratio: np.ndarray | None, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Cycles per joint revolution per joint [n, G], ascending (the same G for every joint), and which are real [n, G].
+    """Cycles per joint revolution [n, G] (the same G for every joint) and which of them are real [n, G].
 
-    Motor-side values come only with stated gear ratios above the joint-side grid (a ratio that small would
-    duplicate a joint-side period); a joint without one keeps placeholder values above the joint-side grid that are
-    never offered.
+    Motor side: a stated gear ratio above the joint-side grid gives ratio x RIPPLE_MOTOR_MULTIPLES; a joint whose
+    ratio is not stated (no ratios, or a value that is not a finite ratio above 1) gets every catalogue ratio x the
+    multiples. A stated ratio inside the joint-side grid would duplicate a joint-side period: none is added; the
+    rows are padded with placeholder values above the grid that are never offered.
     """
     joint_side = np.asarray(RIPPLE_JOINT_CYCLES, float)
-    grid = np.tile(joint_side, (n, 1))
-    real = np.ones_like(grid, dtype=bool)
+    mult = np.asarray(RIPPLE_MOTOR_MULTIPLES, float)
+    catalogue = np.unique(np.outer(np.asarray(HD_CATALOGUE_RATIOS, float), mult))  # sorted, 100 = 100 x 1 = 50 x 2
+    stated = np.full(n, np.nan)
     if gear_ratio is not None and len(gear_ratio) == n:
-        g = np.abs(np.asarray(gear_ratio, float))
-        mult = np.asarray(RIPPLE_MOTOR_MULTIPLES, float)
-        ok = g > joint_side.max()
-        if ok.any():
-            placeholder = joint_side.max() + np.arange(1, len(mult) + 1)
-            motor = np.where(ok[:, None], np.outer(g, mult), placeholder[None, :])
-            grid = np.concatenate([grid, motor], axis=1)
-            real = np.concatenate([real, np.repeat(ok[:, None], len(mult), axis=1)], axis=1)
+        stated = np.abs(np.asarray(gear_ratio, float))
+    rows: list[np.ndarray] = []
+    for k in range(n):
+        g = stated[k]
+        if not np.isfinite(g) or g <= 1.0:
+            rows.append(catalogue)
+        elif g > joint_side.max():
+            rows.append(g * mult)
+        else:
+            rows.append(np.empty(0))
+    width = max(len(r) for r in rows)
+    # placeholders continue each row upwards: the grid stays ascending per joint (its refinement needs it)
+    motor = (np.stack([np.concatenate([r, (r[-1] if len(r) else joint_side.max()) + np.arange(1, width - len(r) + 1)])
+                       for r in rows]) if width else np.empty((n, 0)))
+    real_motor = np.stack([np.arange(width) < len(r) for r in rows]) if width else np.empty((n, 0), bool)
+    grid = np.concatenate([np.tile(joint_side, (n, 1)), motor], axis=1)
+    real = np.concatenate([np.ones((n, len(joint_side)), bool), real_motor], axis=1)
     return grid, real
 
 
@@ -231,10 +247,9 @@ def gear_ripple(ctx: Context, pool: Pool, eff: np.ndarray) -> Candidate | None:
     offered = {f"j{k + 1}": [float(z) for z, ok in zip(grid[k], resolved[k], strict=True) if ok] for k in range(n)}
     notes = ["tau_k += A sin(z q_k + phi): z cycles per joint revolution on a discrete grid (joint side "
              f"{', '.join(str(c) for c in RIPPLE_JOINT_CYCLES)}"
-             + (", motor side the gear ratio x " + "/".join(str(m) for m in RIPPLE_MOTOR_MULTIPLES)
-                + f" where the description states a ratio above {max(RIPPLE_JOINT_CYCLES)}"
-                if G > len(RIPPLE_JOINT_CYCLES) else ", motor side not offered: the description states no gear "
-                                                     "ratios")
+             + ", motor side the gear ratio x " + "/".join(str(m) for m in RIPPLE_MOTOR_MULTIPLES)
+             + " (the stated ratio, else each standard strain-wave ratio "
+             + "/".join(f"{r:g}" for r in HD_CATALOGUE_RATIOS) + ")"
              + "). Periods offered (resolved by the travel and the sample rate, and present in the residual beside "
                "the smooth torques that are not a ripple), per joint: "
              + "; ".join(f"{j}: {', '.join(f'{z:g}' for z in zs) or 'none'}" for j, zs in offered.items())]

@@ -53,15 +53,18 @@ def _params(report, name: str) -> dict[str, dict]:
     return {p["key"]: p for p in report.effect(name)["params"]}
 
 
-def test_cycle_grid_offers_motor_side_only_with_stated_gear_ratios():
-    grid, real = cycle_grid(None, 3)
-    assert grid.shape == (3, len(RIPPLE_JOINT_CYCLES)) and real.all()
-    assert np.array_equal(grid[0], np.asarray(RIPPLE_JOINT_CYCLES, float))
+def test_cycle_grid_motor_side_from_stated_or_catalogue_gear_ratios():
+    grid, real = cycle_grid(None, 3)  # no ratios stated: every standard strain-wave ratio x 1 and x 2
+    joint = len(RIPPLE_JOINT_CYCLES)
+    assert np.array_equal(grid[0, :joint], np.asarray(RIPPLE_JOINT_CYCLES, float)) and real.all()
+    assert list(grid[0, joint:]) == [30.0, 50.0, 60.0, 80.0, 100.0, 120.0, 160.0, 200.0, 240.0, 320.0]
     geared, real = cycle_grid(np.array([101.0, 7.5, 160.0]), 3)
-    assert list(geared[0, -2:]) == [101.0, 202.0] and list(geared[2, -2:]) == [160.0, 320.0]
+    assert list(geared[0, joint:joint + 2]) == [101.0, 202.0] and list(geared[2, joint:joint + 2]) == [160.0, 320.0]
     # a ratio inside the joint-side grid gives no motor-side period (placeholders, never offered)
-    assert real[0].all() and real[2].all() and not real[1, -2:].any() and real[1, :-2].all()
-    assert np.all(np.diff(geared, axis=1) > 0)  # ascending per joint (the grid refinement needs it)
+    assert real[0].all() and real[2].all() and not real[1, joint:].any() and real[1, :joint].all()
+    assert np.all(np.diff(geared, axis=1) > 0) and np.all(np.diff(grid, axis=1) > 0)  # ascending per joint
+    mixed, real = cycle_grid(np.array([np.nan, 101.0]), 2)  # one joint stated, one not
+    assert real[0].all() and real[1].sum() == joint + 2 and np.all(np.diff(mixed, axis=1) > 0)
 
 
 def test_amplitude_and_phase_from_the_sine_and_cosine_coefficients():

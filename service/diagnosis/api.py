@@ -23,6 +23,7 @@ from service.diagnosis.breakdown import Regions, breakdown, top_cells, velocity_
 from service.diagnosis.candidates import IDENTIFIABLE_FRACTION, Pool, build_candidates, build_context
 from service.diagnosis.data import DiagnosisError, Prepared, prepare
 from service.diagnosis.fit import Grams
+from service.diagnosis.levelchange import level_changes
 from service.diagnosis.plausible import offset_accuracy
 from service.diagnosis.selection import MIN_GAIN, MIN_T, Selection, Selector, Term, Twin
 from service.diagnosis.shape import joint_shapes, widen
@@ -176,7 +177,8 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
     t0 = lap("shrink", t0)
     progress("report", 0.97)
     settling = _settling(prep, sel.terms)
-    verdict = _verdict(prep, shrink, bd_after, named_effects, settling)
+    level = level_changes(prep, after, shapes)
+    verdict = _verdict(prep, shrink, bd_after, named_effects, settling, level)
     other_shape = [sh for sh in shapes.values() if not sh["twin_shape_accepted"] and sh["joint"] in verdict["joints"]]
     if other_shape:
         verdict["text"] += ". At " + ", ".join(
@@ -524,7 +526,8 @@ def _settling(prep: Prepared, terms: list[Term]) -> np.ndarray | None:
 
 
 def _verdict(prep: Prepared, shrink: dict[str, Any], bd_after: dict[str, Any],
-             named: list[dict[str, Any]], settling: np.ndarray | None = None) -> dict[str, Any]:
+             named: list[dict[str, Any]], settling: np.ndarray | None = None,
+             level: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     before = np.asarray(shrink["before_rms"])
     after = np.asarray(shrink["after_rms"])
     scale = np.maximum(np.sqrt(np.mean(prep.measured**2, axis=0)), 1e-300)
@@ -542,6 +545,9 @@ def _verdict(prep: Prepared, shrink: dict[str, Any], bd_after: dict[str, Any],
         settled = above & big & ~tiny & within & (settling > 0)
         big = big & ~settled
     flagged = np.flatnonzero(above & big & ~tiny)
+    level = level or []
+    # a friction level that changes over the recording is systematic even below the noise-floor test
+    flagged = np.union1d(flagged, [c["index"] for c in level]).astype(int)
     where = top_cells(bd_after)
     if np.all(tiny) or (noise is not None and np.all(before <= UNEXPLAINED_NOISE_FACTOR * noise) and not named):
         status = "no gap"
@@ -554,6 +560,11 @@ def _verdict(prep: Prepared, shrink: dict[str, Any], bd_after: dict[str, Any],
         text = (f"no candidate of the effect library explains what remains on {joints} "
                 f"({100 * frac:.0f} % of their held-out squared gap"
                 + (", above the sensor floor" if noise is not None else "") + ")")
+        if level:
+            text += "; the friction level changes over the recording at " + ", ".join(
+                f"{c['joint']} (by {c['change']:+.3g} {c['unit']} from start to end; a constant-level law leaves "
+                f"{100 * c['share']:.0f} % of the held-out remainder there): a warm-up or wear effect, which no "
+                "library friction law (constant coefficients) models" for c in level)
         if prep.static:
             text += ("; in a static recording friction held at rest looks like this: the fraction of its level a "
                      "drive keeps after settling varies from pose to pose, a bounded, random-looking spread")
@@ -570,6 +581,7 @@ def _verdict(prep: Prepared, shrink: dict[str, Any], bd_after: dict[str, Any],
         text += ". The noise floor is unknown (static recording, no datasheet resolution): compare the remainder " \
                 "with the sensor's noise"
     return {"status": status, "text": text, "joints": [f"j{j + 1}" for j in flagged],
+            "friction_level_changes": [{k: v for k, v in c.items() if k != "index"} for c in level],
             "settling_joints": [f"j{j + 1}" for j in np.flatnonzero(settled)], "where": where}
 
 

@@ -1,0 +1,50 @@
+"""The friction-level change check: a level that falls over the recording is found, a constant one (or noise) is not."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from service.diagnosis.levelchange import level_changes
+
+SHAPES = {0: {"best_shape": "tanh", "best_transition": 1e-3}}
+
+
+def _prep(n: int = 20_000, seed: int = 0) -> SimpleNamespace:
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0.0, 200.0, n)
+    qd = 0.8 * np.sin(2 * np.pi * 0.13 * t) + 0.3 * np.sin(2 * np.pi * 0.41 * t + 1.0)
+    block = np.minimum((np.arange(n) * 40) // n, 39)
+    holdout = np.isin(block, rng.choice(40, 12, replace=False))
+    return SimpleNamespace(static=False, t=t, qd=qd[:, None], holdout=holdout, block=block, unit=["N·m"])
+
+
+def test_a_falling_friction_level_is_found_with_its_change():
+    prep = _prep()
+    s = np.tanh(prep.qd[:, 0] / 1e-3)
+    tau = (prep.t - prep.t.min()) / np.ptp(prep.t) - 0.5
+    noise = np.random.default_rng(1).normal(0, 0.05, len(s))
+    # what a constant Coulomb fit leaves of a level going from 0.6 to 0.3 N·m: s (c(t) - mean c)
+    residual = (s * (-0.3 * tau) + noise)[:, None]
+    (c,) = level_changes(prep, residual, SHAPES)
+    assert c["joint"] == "j1" and c["t"] >= 3 and c["share"] >= 0.05
+    assert abs(c["change"] - (-0.3)) < 0.02
+
+
+def test_noise_and_a_mis_shaped_constant_law_show_no_level_change():
+    prep = _prep(seed=2)
+    qd = prep.qd[:, 0]
+    rng = np.random.default_rng(3)
+    for residual in (rng.normal(0, 0.05, len(qd)),
+                     # a smoother sign transition than the fitted one, constant in time, plus a viscous misfit
+                     0.2 * (np.tanh(qd / 0.05) - np.tanh(qd / 1e-3)) + 0.01 * qd + rng.normal(0, 0.05, len(qd))):
+        assert level_changes(prep, residual[:, None], SHAPES) == []
+
+
+def test_static_recordings_and_joints_without_friction_are_not_checked():
+    prep = _prep()
+    residual = np.ones((len(prep.t), 1))
+    assert level_changes(prep, residual, {}) == []
+    prep.static = True
+    assert level_changes(prep, residual, SHAPES) == []

@@ -84,6 +84,8 @@ class _Connection(WSListener):  # type: ignore[misc]
     def __init__(self, server: LeanServer, scope: dict[str, Any]):
         self.server = server
         self.scope = scope
+        # the endpoint's reader hands frames straight to picows' buffer while it has room (service.api.realtime)
+        scope["extensions"] = {"wrench.send_now": (self.send_now, self.waiting)}
         self.loop = server.loop
         self.inbox: deque[dict[str, Any]] = deque([{"type": "websocket.connect"}])
         self.waiter: asyncio.Future[None] | None = None
@@ -228,6 +230,17 @@ class _Connection(WSListener):  # type: ignore[misc]
         elif kind == "websocket.close":
             self._close(int(msg.get("code") or 1000), msg.get("reason") or "")
         # websocket.accept: the upgrade has been answered already
+
+    def send_now(self, text: bool, data: bytes) -> bool:
+        """Hand one message to picows at once (it buffers); False, nothing sent: the buffer is full or closed."""
+        if self.writable is not None or self.close_sent or self.gone:
+            return False
+        self.transport.send(_TEXT if text else _BINARY, data)  # type: ignore[union-attr]
+        return True
+
+    def waiting(self) -> bool:
+        """Whether messages wait that `receive` has not handed over yet."""
+        return bool(self.inbox)
 
     def _close(self, code: int, why: str) -> None:
         """Send a close frame; the socket closes on the client's close frame (on_ws_frame) or after a timeout."""

@@ -102,6 +102,14 @@ class Metrics:
                                        "Bundles that failed to load or to dry-run", ["robot"], registry=r)
         for t in ("websocket", "grpc"):
             self.active_sessions.labels(t)
+        self._error_children: dict[str, Any] = {}
+
+    def error(self, why: str) -> None:
+        """Count one refused request or sample under `reason=why` (its child kept: no label lookup per sample)."""
+        child = self._error_children.get(why)
+        if child is None:
+            child = self._error_children[why] = self.errors.labels(why)
+        child.inc()
 
     def render(self) -> bytes:
         return generate_latest(self.registry)

@@ -28,6 +28,10 @@ seconds in a socket buffer. So a session with a deadline (the hello's `deadline_
   are superseded by the newest (skipped, counted), so what the client finally reads is the answer to the newest
   sample, at most one answer behind. The inbox holds at most `queue_size` samples (older ones are skipped as they
   come) and `queue_size` controls (more: the session is closed, code 1008).
+- A transport whose send never blocks while it has room (`send_now`, the lean port's picows buffer) gets the
+  frames of a sample the reader handled itself right from the reader, with no task switch; the sender takes over
+  (and sends with the transport's waiting send) as soon as the transport pushes back, after a long estimate (its
+  drain), or while more frames wait in the transport (`waiting`: the sender picks among them by the skip rule).
 
 A session with no deadline (no `rate_hz` and no `deadline_s`, or `deadline_s: 0`) keeps the lossless protocol:
 every sample is estimated in order and the answers wait in a bounded queue (`service.api.outqueue`).
@@ -64,9 +68,23 @@ class InboxOverflow(Exception):
     """More controls waiting than `queue_size`: the client floods the session."""
 
 
+_REASONS: dict[type, str] = {}
+
+
+def reason_of(exc: BaseException) -> str:
+    """`service.api.errors.reason`, remembered per error class (the streams refuse the same few per sample)."""
+    if getattr(exc, "reason_name", None) is not None:
+        return reason(exc)
+    cls = type(exc)
+    r = _REASONS.get(cls)
+    if r is None:
+        r = _REASONS[cls] = reason(exc)
+    return r
+
+
 def error_frame(exc: BaseException, seq: Any = None) -> dict[str, Any]:
     if isinstance(exc, WrenchError):
-        return {"type": "error", "seq": seq, "error": reason(exc), "detail": str(exc)}
+        return {"type": "error", "seq": seq, "error": reason_of(exc), "detail": str(exc)}
     return {"type": "error", "seq": seq, "error": "internal", "detail": "internal error; the sample was not "
             "estimated and the session stays open (see the server log)"}
 
@@ -77,11 +95,18 @@ class Realtime:
     `offer` is the reader's side (never blocks on the transport), `run` the sender's task: the only caller of
     `send`. A sample is estimated by whichever side finds the session idle: the reader itself when nothing waits
     (its stamp and its deadline check microseconds apart), else the sender between two sends.
+
+    `send_now` (optional): hands one frame to the transport at once and returns True, or returns False (nothing
+    sent) when the transport pushes back or is closed; `waiting` (with it): whether frames the reader has not taken
+    yet wait in the transport. With both, the reader sends the frames of what it handled itself.
     """
 
-    def __init__(self, session: Any, limit: int, fold_max: int, send: Any):
+    def __init__(self, session: Any, limit: int, fold_max: int, send: Any, send_now: Any = None,
+                 waiting: Any = None):
         self.session = session
         self.send = send  # async callable: hands one frame (a dict) to the transport
+        self.send_now: Any = send_now if waiting is not None else None
+        self.waiting: Any = waiting
         self.deadline: float = session.deadline_s
         self.limit = limit
         self.stateful = bool(session.estimator.stateful)
@@ -120,7 +145,8 @@ class Realtime:
             else:
                 self.outbox.append((obj, None))
         finally:
-            self._wake()  # the sender sends the outbox and clears busy
+            if self.send_now is None or not self._flush_now():
+                self._wake()  # the sender sends the outbox and clears busy
 
     def push(self, kind: int, obj: Any, t_read: float) -> None:
         if kind == SAMPLE:
@@ -160,7 +186,7 @@ class Realtime:
         # is neither counted as skipped nor folded into a stateful model's state.
         problem = self.session.check(obj)
         if problem is not None:
-            self.session.state.metrics.errors.labels(reason(problem)).inc()
+            self.session.state.metrics.error(reason_of(problem))
             seq = obj.get("seq") if isinstance(obj, dict) else None
             self.outbox.append((error_frame(problem, seq if type(seq) is int else None), None))
             return
@@ -174,7 +200,7 @@ class Realtime:
         try:
             frame = session.control(obj)
         except WrenchError as exc:
-            session.state.metrics.errors.labels(reason(exc)).inc()
+            session.state.metrics.error(reason_of(exc))
             frame = error_frame(exc)
         self.fold.clear()  # a payload change: earlier samples were measured under the old one
         self.outbox.append((frame, None))
@@ -196,7 +222,7 @@ class Realtime:
         if t0 > t_read + deadline:  # the newest, and already late: an honest "none"
             problem = session.check(obj)
             if problem is not None:  # a bad sample gets its error, late or not
-                session.state.metrics.errors.labels(reason(problem)).inc()
+                session.state.metrics.error(reason_of(problem))
                 self.outbox.append((error_frame(problem, seq), None))
                 return
             session.metrics.n_late += 1
@@ -214,12 +240,12 @@ class Realtime:
             else:
                 answer = await session.sample_async(obj, t_read)
         except WrenchError as exc:
-            session.state.metrics.errors.labels(reason(exc)).inc()
+            session.state.metrics.error(reason_of(exc))
             self.outbox.append((error_frame(exc, seq), None))
             return
         except Exception:
             log.exception("streaming sample failed")
-            session.state.metrics.errors.labels("internal").inc()
+            session.state.metrics.error("internal")
             self.outbox.append((error_frame(RuntimeError(), seq), None))
             return
         answer["skipped"] = self.skipped
@@ -250,6 +276,35 @@ class Realtime:
             await self.send(frame)
             if frame["type"] == "answer":
                 sm.sent(age, period)
+
+    def _flush_now(self) -> bool:
+        """The reader sends the outbox itself (`_flush` without waiting); True: all sent and the session idle.
+
+        False, the sender's turn: the transport pushed back (the sender waits for it), a long estimate (the sender
+        drains what arrived meanwhile), newer frames wait in the transport (the sender picks among them), closed.
+        """
+        if self.long_cycle or self.closed:
+            return False
+        outbox = self.outbox
+        send_now = self.send_now
+        now = time.perf_counter
+        while outbox:
+            frame, t_read = outbox[0]
+            if t_read is None:
+                if not send_now(frame):
+                    return False
+            else:
+                age = now() - t_read
+                frame["age_us"] = age * 1e6
+                if not send_now(frame):
+                    return False  # restamped when the sender sends it
+                if frame["type"] == "answer":
+                    self.session.metrics.sent(age, self.session.period)
+            outbox.popleft()
+        if self.items or self.waiting():
+            return False
+        self.busy = False
+        return True
 
     async def _drain(self) -> None:
         """Let the reader take (and stamp) what arrived during a long estimate before the next pick."""

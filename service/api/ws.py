@@ -20,7 +20,7 @@ from pydantic import ValidationError
 from service.api.codec import dumps_json, dumps_msgpack, loads_json, loads_msgpack
 from service.api.errors import HelloTimeout, ProtocolError, reason
 from service.api.outqueue import OutQueue, SlowConsumer
-from service.api.realtime import CONTROL, ERROR, SAMPLE, Realtime, error_frame
+from service.api.realtime import CONTROL, ERROR, SAMPLE, Realtime, error_frame, reason_of
 from service.api.schemas import Answer, Hello, Sample
 from service.api.session import StreamSession
 from service.errors import WrenchError
@@ -116,14 +116,19 @@ class StreamEndpoint:
             if session.deadline_s is None:
                 await self._run(session, receive, send)
             else:
-                await self._run_realtime(session, receive, send)
+                await self._run_realtime(session, receive, send, scope.get("extensions") or {})
         finally:
             gauge.dec()
             ticket.release()
             session.close()
 
-    async def _run_realtime(self, session: StreamSession, receive: Any, send: Any) -> None:
-        """A session with a deadline (service.api.realtime): this task reads eagerly, a sender task sends."""
+    async def _run_realtime(self, session: StreamSession, receive: Any, send: Any,
+                            extensions: dict[str, Any]) -> None:
+        """A session with a deadline (service.api.realtime): this task reads eagerly, a sender task sends.
+
+        A transport whose send does not block while it has room (the lean port) offers `wrench.send_now`: a pair
+        `(send_now(text, data) -> bool, waiting() -> bool)`; the reader then sends the frames it made itself.
+        """
         settings = self.state.settings
         binary = session.framing == "msgpack"
         encode = dumps_msgpack if binary else dumps_json
@@ -135,7 +140,16 @@ class StreamEndpoint:
             out = encode(frame)
             await send({"type": "websocket.send", key: out if binary else out.decode()})
 
-        rt = Realtime(session, settings.queue_size, settings.fold_max, send_frame)
+        send_now = waiting = None
+        direct = extensions.get("wrench.send_now")
+        if direct is not None:
+            raw_send_now, waiting = direct
+            text = not binary
+
+            def send_now(frame: dict[str, Any]) -> bool:
+                return bool(raw_send_now(text, encode(frame)))
+
+        rt = Realtime(session, settings.queue_size, settings.fold_max, send_frame, send_now, waiting)
         await send_frame(session.info())
         sender = asyncio.create_task(rt.run())
         offer = rt.offer
@@ -151,7 +165,7 @@ class StreamEndpoint:
                     if type(obj) is not dict:
                         raise ProtocolError("expected an object: a sample {\"seq\", \"q\", \"tau\"} or a control")
                 except WrenchError as exc:
-                    errors.labels(reason(exc)).inc()
+                    self.state.metrics.error(reason_of(exc))
                     await offer(ERROR, error_frame(exc), t_read)
                     continue
                 await offer(SAMPLE if obj.get("type", "sample") == "sample" else CONTROL, obj, t_read)

@@ -48,6 +48,20 @@ def rss_mib(pid: int) -> float:
     return total + sum(rss_mib(int(c)) for c in children)
 
 
+def wait_ready(url: str, server: subprocess.Popen, timeout_s: float = 300.0) -> None:
+    """Until the server subprocess answers /readyz 200 (polled: it is another process), or fail."""
+    t_start = time.monotonic()
+    while True:
+        try:
+            if httpx.get(f"{url}/readyz", timeout=5).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        if server.poll() is not None or time.monotonic() - t_start > timeout_s:
+            raise SystemExit("the server did not become ready")
+        time.sleep(0.2)
+
+
 def batch_body(dof: int, target_bytes: int) -> bytes:
     """A JSON estimate request of about target_bytes: q and tau rows of plausible values (3 decimals)."""
     rng = np.random.default_rng(0)
@@ -105,16 +119,7 @@ def main() -> int:
                               cwd=ROOT, env=env)
     url = f"http://127.0.0.1:{port}"
     try:
-        t_start = time.monotonic()
-        while True:
-            try:
-                if httpx.get(f"{url}/readyz", timeout=5).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if server.poll() is not None or time.monotonic() - t_start > 300:
-                raise SystemExit("the server did not become ready")
-            time.sleep(0.2)
+        wait_ready(url, server)
         info = httpx.get(f"{url}/v1/robots", timeout=10).json()
         dof = next(r["dof"] for r in info["robots"] if r["id"] == args.robot)
         q = [0.3, 0.6, -0.4, -1.2, 0.5, 0.8, 0.1][:dof] + [0.1] * max(0, dof - 7)

@@ -29,7 +29,7 @@ import httpx
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_stall import free_port, rss_mib  # noqa: E402
+from bench_stall import free_port, rss_mib, wait_ready  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TOKEN = "bench-upload-token"
@@ -62,16 +62,7 @@ def main() -> int:
                               cwd=ROOT, env=env)
     url = f"http://127.0.0.1:{port}"
     try:
-        t_start = time.monotonic()
-        while True:  # readiness of a subprocess: polled, bounded
-            try:
-                if httpx.get(f"{url}/readyz", timeout=5).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if server.poll() is not None or time.monotonic() - t_start > 300:
-                raise SystemExit("the server did not become ready")
-            time.sleep(0.2)
+        wait_ready(url, server)
         rss_idle = rss_mib(server.pid)
         peak = [rss_idle]
         health_ms: list[float] = []

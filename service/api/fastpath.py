@@ -12,14 +12,13 @@ off: every request goes through FastAPI (the reference the tests compare it with
 
 from __future__ import annotations
 
-import asyncio
 import logging
 import time
 from typing import Any
 
-from service.api.codec import dumps_json, loads_json, loads_msgpack
+from service.api.codec import dumps_json
 from service.api.errors import BodyTooLarge, reason
-from service.api.routes import JSON, _estimate_now, _n_rows, check_declared_length
+from service.api.routes import JSON, _estimate_now, _n_rows, check_declared_length, decode_with_bundle
 from service.errors import WrenchError
 
 log = logging.getLogger("wrench.api")
@@ -112,12 +111,7 @@ class EstimateFastPath:
         headers = scope["headers"]
         ctype = _header(headers, b"content-type") or ""
         binary_out = "msgpack" in (_header(headers, b"accept") or "")
-        obj = loads_msgpack(body) if "msgpack" in ctype else loads_json(body)
-        version = obj.get("version") if isinstance(obj, dict) else None
-        version = version if isinstance(version, str) else None
-        bundle = state.loaded_bundle(robot, version)
-        if bundle is None:  # a load or a version lookup takes the registry's lock: off the loop
-            bundle = await asyncio.to_thread(state.bundle, robot, version)
+        obj, bundle = await decode_with_bundle(state, robot, body, ctype)
         if _n_rows(obj) > settings.large_batch_samples:
             return None
         out, media, _, _ = _estimate_now(state, robot, bundle, bundle, obj, binary_out, t0)

@@ -127,6 +127,17 @@ def _size(fh: IO[bytes]) -> int:
     return size
 
 
+async def decode_with_bundle(state: Any, robot: str, body: bytes, ctype: str) -> tuple[Any, Any]:
+    """A small estimate body decoded (JSON, or MessagePack by its content type) and the bundle it asks for."""
+    obj = loads_msgpack(body) if "msgpack" in ctype else loads_json(body)
+    version = obj.get("version") if isinstance(obj, dict) else None
+    version = version if isinstance(version, str) else None
+    bundle = state.loaded_bundle(robot, version)
+    if bundle is None:  # a load or a version lookup takes the registry's lock: off the loop
+        bundle = await asyncio.to_thread(state.bundle, robot, version)
+    return obj, bundle
+
+
 async def estimate_batch(bundle: Any, inputs: JointInputs, chunk: int) -> WrenchEstimate:
     """bundle.estimate(inputs), in chunks with a yield to the event loop between them (streams keep flowing).
 
@@ -318,12 +329,7 @@ def build_router(state: Any) -> APIRouter:
         ctype = request.headers.get("content-type", "")
         binary_out = "msgpack" in request.headers.get("accept", "")
         if len(body) <= settings.large_body_bytes:
-            obj = loads_msgpack(body) if "msgpack" in ctype else loads_json(body)
-            version = obj.get("version") if isinstance(obj, dict) else None
-            version = version if isinstance(version, str) else None
-            bundle = state.loaded_bundle(robot, version)
-            if bundle is None:  # a load or a version lookup takes the registry's lock: off the loop
-                bundle = await asyncio.to_thread(state.bundle, robot, version)
+            obj, bundle = await decode_with_bundle(state, robot, body, ctype)
             if _n_rows(obj) <= settings.large_batch_samples:
                 out, media, _, _ = _estimate_now(state, robot, bundle, bundle, obj, binary_out, t0)
                 return Response(out, media_type=media)

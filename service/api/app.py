@@ -74,6 +74,7 @@ def create_app(settings: Settings | None = None, registry: Any = None) -> FastAP
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if settings.preload:
             state.check_ready()
+            state.measure_batching()
         server = None
         if settings.grpc_port is not None:
             from service.api.grpc_server import start_grpc

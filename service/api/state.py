@@ -210,6 +210,25 @@ class ServiceState:
         self.ready = status
         return status
 
+    def measure_batching(self) -> None:
+        """Measure, before serving, whether cross-session batching pays for each robot's active stateless model.
+
+        With `batch_models: measured`; so that a model's first stream does not hold the loop for the measurement.
+        """
+        if self.settings.batch_models != "measured":
+            return
+        from service.api.batcher import measured_saving
+
+        for robot, status in self.ready.items():
+            if not status.get("ok"):
+                continue
+            try:
+                b = self.bundle(robot)
+                if not b.estimator.stateful:
+                    measured_saving(b, dry_run_inputs(b.robot, b.manifest))
+            except Exception:  # measured again, and reported, when the first stream opens
+                log.warning("could not measure batching for %s", robot, exc_info=True)
+
     @property
     def is_ready(self) -> bool:
         return bool(self.ready) and all(s.get("ok") for s in self.ready.values())

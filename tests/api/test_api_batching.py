@@ -360,3 +360,29 @@ def test_batch_models_none_batches_no_model():
     a, b = (StreamSession(state, "iiwa7", hello, "websocket") for _ in range(2))
     assert not a.estimator.stateful and a.batcher is b.batcher
     assert not a.batcher.active and a.info()["batch_window_us"] == b.info()["batch_window_us"] == 0.0
+
+
+def test_startup_measures_batching_so_a_first_stream_does_not(settings, registry, monkeypatch):
+    """With preload, whether batching pays is measured for each active stateless model before serving; the first
+    stream of that model reuses the measurement instead of timing the model on the event loop."""
+    import service.api.batcher as batcher
+
+    calls = []
+    real = batcher.batch_saving
+
+    def counting(*args, **kwargs):
+        calls.append(args)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(batcher, "batch_saving", counting)
+    monkeypatch.setattr(batcher, "_SAVINGS", batcher.weakref.WeakKeyDictionary())
+    settings = settings.model_copy(update={"batch_models": "measured", "preload": True})
+    with TestClient(create_app(settings, registry)) as c:
+        n_startup = len(calls)
+        bundle = c.app.state.wrench.bundle("iiwa7")
+        assert not bundle.estimator.stateful and bundle in batcher._SAVINGS and n_startup >= 1
+        with c.websocket_connect("/v1/robots/iiwa7/stream") as ws:
+            ws.send_text(json.dumps({"type": "hello", "rate_hz": 1000}))
+            hello = ws.receive_json()
+            assert "batch_window_us" in hello
+        assert len(calls) == n_startup  # the stream's batcher took the startup measurement

@@ -18,7 +18,8 @@ batched across sessions (sessions of those bundles take no batcher).
 
 Where it pays (`batch_models: measured`, the default): a batch is not cheaper for every model. The single-sample
 path of an estimator may share work with the contact stage (one Jacobian and SVD for both) that a row of a batch
-cannot, so when the first session of a model opens, `batch_saving` times its estimator plus contact stage for one
+cannot, so once per loaded model (at startup for each robot's active model, `ServiceState.measure_batching`;
+for another version when its first session opens) `batch_saving` times its estimator plus contact stage for one
 sample alone and per sample of a batch of `GAIN_BATCH` (least of `GAIN_REPEATS` interleaved runs each,
 after `GAIN_WARMUP` untimed runs, `GAIN_BUDGET_S` at most after three; once per loaded model); only a model
 whose batch saves at least `MIN_SAVING_S` per sample is batched: a batched sample also pays for its future, its

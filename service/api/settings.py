@@ -55,8 +55,9 @@ class Settings(BaseSettings):
     batch_models: Literal["measured", "stateless", "none"] = Field(
         default="measured",
         description="which models are batched across sessions: 'measured': the stateless ones whose batch "
-                    "saves at least 50 µs per sample against a sample alone, timed when the model's first stream "
-                    "opens (wrench_batch_saving_seconds); 'stateless': every stateless model; 'none': no model")
+                    "saves at least 50 µs per sample against a sample alone, timed at startup for the active models "
+                    "(else when a model's first stream opens; wrench_batch_saving_seconds); 'stateless': every "
+                    "stateless model; 'none': no model")
     large_batch_samples: int = Field(
         default=4096, gt=0, description="estimate requests with more samples run in a worker thread, in chunks")
     large_body_bytes: int = Field(

@@ -57,6 +57,8 @@ class ServiceState:
         self.metrics.batch_window_seconds.set(settings.batch_window_us * 1e-6)
         self.generation = 0
         self.sessions = 0  # streaming connections admitted and not yet closed (handshakes included)
+        #: Notified whenever `sessions` changes (once per connection): what a drain or a test waits on.
+        self.sessions_changed = threading.Condition()
         self._per_client: dict[str, int] = {}
         self._copies: dict[int, tuple[Any, Any]] = {}
         self.batch_pool = BatchPool(settings)
@@ -167,7 +169,12 @@ class ServiceState:
             raise TooManyFromClient(s.max_sessions_per_client, client)
         self.sessions += 1
         self._per_client[client] = held + 1
+        self._notify_sessions()
         return Admitted(self, client)
+
+    def _notify_sessions(self) -> None:
+        with self.sessions_changed:
+            self.sessions_changed.notify_all()
 
     def _release(self, client: str) -> None:
         self.sessions -= 1
@@ -176,6 +183,7 @@ class ServiceState:
             self._per_client[client] = left
         else:
             self._per_client.pop(client, None)
+        self._notify_sessions()
 
 
     # --- registry changes -------------------------------------------------------------------------------------------

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import time
 from types import SimpleNamespace
 
 import httpx
@@ -59,12 +58,10 @@ def live(settings, registry):
         yield live
 
 
-def wait_until(condition, what: str) -> None:
-    """Wait for a condition another thread brings about (the server's loop): polled, bounded by WAIT_S."""
-    deadline = time.monotonic() + WAIT_S
-    while not condition():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.005)
+def wait_sessions(state, condition, what: str) -> None:
+    """Wait until condition() holds, woken whenever the server's loop admits or releases a connection."""
+    with state.sessions_changed:
+        assert state.sessions_changed.wait_for(condition, timeout=WAIT_S), f"timed out waiting for {what}"
 
 
 def recv(ws, binary: bool = False):
@@ -236,12 +233,12 @@ def test_max_sessions_is_refused_alike(settings, registry):
         refusals = {}
         for name, base in live.ports.items():
             with connect(base + STREAM) as w1, connect(base + STREAM):
-                wait_until(lambda: state.sessions == 2, "two admitted connections")
+                wait_sessions(state, lambda: state.sessions == 2, "two admitted connections")
                 with connect(base + STREAM) as w3:
                     refusals[name] = closed(w3)
                 w1.send(json.dumps({"type": "hello"}))  # the admitted ones still open their session
                 assert recv(w1)["type"] == "session"
-            wait_until(lambda: state.sessions == 0, "every place given back")
+            wait_sessions(state, lambda: state.sessions == 0, "every place given back")
     err, code, why = refusals[TRANSPORT]
     assert err["error"] == "too_many_sessions" and code == 4503 and "2 streaming sessions" in why
     assert refusals[TRANSPORT] == refusals["websocket"]
@@ -258,7 +255,7 @@ def test_a_session_on_one_port_holds_a_place_on_the_other(settings, registry):
                 with connect(live.ports[second] + STREAM) as w2:
                     err, code, _ = closed(w2)
                 assert err["error"] == "too_many_sessions" and code == 4503
-            wait_until(lambda: live.state.sessions == 0, "the place given back")
+            wait_sessions(live.state, lambda: live.state.sessions == 0, "the place given back")
 
 
 def test_hello_timeout_closes_a_silent_connection_alike(settings, registry):
@@ -267,7 +264,7 @@ def test_hello_timeout_closes_a_silent_connection_alike(settings, registry):
         for name, base in live.ports.items():
             with connect(base + STREAM) as ws:
                 results[name] = closed(ws)  # waits for the server's close, however long the host takes
-        wait_until(lambda: live.state.sessions == 0, "every place given back")
+        wait_sessions(live.state, lambda: live.state.sessions == 0, "every place given back")
     err, code, why = results[TRANSPORT]
     assert err["error"] == "hello_timeout" and code == 4408 and "no hello within 0.2 s" in why
     assert results[TRANSPORT] == results["websocket"]
@@ -283,7 +280,7 @@ def test_per_client_cap_alike(settings, registry):
                 recv(w1)
                 with connect(base + STREAM) as w2:
                     results[name] = closed(w2)
-            wait_until(lambda: live.state.sessions == 0, "the place given back")
+            wait_sessions(live.state, lambda: live.state.sessions == 0, "the place given back")
     err, code, why = results[TRANSPORT]
     assert err["error"] == "too_many_from_client" and code == 4429 and "127.0.0.1" in why
     assert results[TRANSPORT] == results["websocket"]
@@ -302,7 +299,9 @@ def test_bad_hello_closes_alike_and_metrics_name_the_lean_transport(live):
         ws.send(json.dumps({"seq": 1, "q": Q, "tau": TAU}))
         recv(ws)
         assert live.state.metrics.active_sessions.labels(TRANSPORT)._value.get() == 1
-    wait_until(lambda: live.state.metrics.active_sessions.labels(TRANSPORT)._value.get() == 0, "the session closed")
+    # the gauge is lowered before the connection's place is given back
+    wait_sessions(live.state, lambda: live.state.sessions == 0, "the session closed")
+    assert live.state.metrics.active_sessions.labels(TRANSPORT)._value.get() == 0
     text = httpx.get(f"{live.url}/metrics", timeout=WAIT_S).text
     assert f'wrench_active_sessions{{transport="{TRANSPORT}"}} 0.0' in text
 

@@ -300,41 +300,14 @@ class InertiaCompensatedSession(EstimatorSession):
         """
         qd = inputs.qd
         assert qd is not None
-        est, st = self.est, self.est.settings
-        k, n = qd.shape
-        if k == 1:
-            return self._acceleration_one(qd[0], None if inputs.t is None else float(inputs.t[0]))
-        out = np.empty_like(qd)
-        prev_qd, prev_t, acc = self.prev_qd, self.prev_t, self.qdd
         t = inputs.t
-        for i in range(k):
-            t_i = None if t is None else float(t[i])
-            dt = st.dt if (t_i is None or prev_t is None) else t_i - prev_t
-            if prev_qd is None:
-                raw = None
-            elif dt <= 0 or bool(np.any(np.abs(qd[i] - prev_qd) > est.jump_limit * dt)):
-                raw = None  # a discontinuity: no acceleration from this pair
-            else:
-                raw = (qd[i] - prev_qd) / dt
-            if raw is None:
-                out[i] = np.zeros(n) if acc is None else acc
-                restart = True
-            else:
-                if acc is None or self.restart or st.accel_filter_s == 0:
-                    acc = raw
-                else:
-                    alpha = 1.0 - math.exp(-dt / st.accel_filter_s)
-                    acc = acc + alpha * (raw - acc)
-                out[i] = acc
-                restart = False
-            self.restart = restart
-            prev_qd, prev_t = qd[i], t_i
-        self.prev_qd, self.prev_t = (None if prev_qd is None else prev_qd.copy()), prev_t
-        self.qdd = None if acc is None else np.array(acc, copy=True)
+        out = np.empty_like(qd)
+        for i in range(qd.shape[0]):
+            out[i] = self._step(qd[i], None if t is None else float(t[i]))
         return out
 
-    def _acceleration_one(self, qd: np.ndarray, t_i: float | None) -> np.ndarray:
-        """`acceleration` of one sample (qd [n], t_i s or None): the same operations, [1, n]."""
+    def _step(self, qd: np.ndarray, t_i: float | None) -> np.ndarray:
+        """One sample (qd [n], t_i s or None): its filtered qdd [n], the filter state moved on."""
         est, st = self.est, self.est.settings
         prev_qd, prev_t, acc = self.prev_qd, self.prev_t, self.qdd
         dt = st.dt if (t_i is None or prev_t is None) else t_i - prev_t
@@ -343,9 +316,8 @@ class InertiaCompensatedSession(EstimatorSession):
             diff = qd - prev_qd
             if not (dt <= 0 or bool(np.any(np.abs(diff) > est.jump_limit * dt))):  # else a discontinuity
                 raw = diff / dt
-        out = np.empty((1, qd.shape[0]))
         if raw is None:
-            out[0] = 0.0 if acc is None else acc
+            value = np.zeros(qd.shape[0]) if acc is None else acc
             self.restart = True
         else:
             if acc is None or self.restart or st.accel_filter_s == 0:
@@ -353,11 +325,11 @@ class InertiaCompensatedSession(EstimatorSession):
             else:
                 alpha = 1.0 - math.exp(-dt / st.accel_filter_s)
                 acc = acc + alpha * (raw - acc)
-            out[0] = acc
+            value = acc
             self.restart = False
         self.prev_qd, self.prev_t = qd.copy(), t_i
         self.qdd = acc  # a fresh array (never written in place), or the previous one
-        return out
+        return value
 
     def step(self, inputs: JointInputs) -> WrenchEstimate:
         est = self.est

@@ -7,30 +7,18 @@ import json
 
 import numpy as np
 import pytest
+from diagnosis_testlib import NOISE, excitation_recording
 
 from service.diagnosis.api import diagnose
 from service.diagnosis.selftest import PeriodicDisturbance
 from service.recordings import Recording, load_recording, save_recording
-from service.robots import get_robot
 from service.sim.effects import parse_effects
 from service.sim.scenarios import get_scenarios
-from service.sim.scenarios.moving import excitation
-
-NOISE = "noise(j1=0.006,j2=0.006,j3=0.004,j4=0.004,j5=0.004,j6=0.002,j7=0.002)"
-
-
-@pytest.fixture(scope="module")
-def iiwa7():
-    return get_robot("iiwa7")
-
-
-def _excitation(robot, spec: str, seed: int = 3, **kw) -> Recording:
-    return excitation(robot, 2, seed, parse_effects(spec, robot), rate_hz=250.0, **kw)
 
 
 @pytest.fixture(scope="module")
 def two_effects(iiwa7):
-    rec = _excitation(iiwa7, f"coulomb(j2=1.5),sensor_gain(j4=1.04),{NOISE}")
+    rec = excitation_recording(iiwa7, f"coulomb(j2=1.5),sensor_gain(j4=1.04),{NOISE}")
     return rec, diagnose(rec, iiwa7, seed=1)
 
 
@@ -69,7 +57,7 @@ def test_breakdown_shares_sum_to_one(two_effects):
 
 
 def test_zero_effect_recording_names_nothing(iiwa7):
-    rec = _excitation(iiwa7, NOISE, seed=5)
+    rec = excitation_recording(iiwa7, NOISE, seed=5)
     report = diagnose(rec, iiwa7)
     assert report.named == []
     assert report.verdict == "no gap"
@@ -77,7 +65,7 @@ def test_zero_effect_recording_names_nothing(iiwa7):
 
 def test_out_of_library_perturbation_is_unexplained(iiwa7):
     """A disturbance periodic in time (no candidate is) is unexplained, and nothing is named for it."""
-    rec = _excitation(iiwa7, NOISE, seed=6)
+    rec = excitation_recording(iiwa7, NOISE, seed=6)
     vib = PeriodicDisturbance(amp=np.array([0.6, 0.8, 0.4, 0.4, 0.3, 0.1, 0.1]), freq_hz=7.3,
                               phase=np.linspace(0, 3, 7))
     rec = dataclasses.replace(rec, tau=np.asarray(rec.tau) + vib.signal(rec), effects=None)
@@ -100,7 +88,7 @@ def test_report_files_are_written(two_effects, tmp_path):
 
 def test_csv_recording_not_from_the_simulator(iiwa7, tmp_path):
     """Only the documented columns: no qdd, no wrench, no x_* channels, no effects metadata."""
-    sim = _excitation(iiwa7, f"viscous(j3=1.2),sensor_offset(j6=0.3),{NOISE}", seed=8, contact_fraction=0.0)
+    sim = excitation_recording(iiwa7, f"viscous(j3=1.2),sensor_offset(j6=0.3),{NOISE}", seed=8, contact_fraction=0.0)
     bare = Recording.from_arrays(robot="iiwa7", t=sim.t, episode=sim.episode, q=sim.q, qd=sim.qd, tau=sim.tau,
                                  source="a user's logger")
     path = save_recording(bare, tmp_path / "user.csv")
@@ -229,7 +217,7 @@ def test_hand_written_csv_without_any_metadata(iiwa7, tmp_path):
 
     from service.cli import app
 
-    sim = _excitation(iiwa7, "coulomb(j2=1.5),sensor_gain(j4=1.04)", seed=7, contact_fraction=0.5)
+    sim = excitation_recording(iiwa7, "coulomb(j2=1.5),sensor_gain(j4=1.04)", seed=7, contact_fraction=0.5)
     contact = np.asarray(sim.extra["x_contact"]) > 0
     assert 0 < contact.mean() < 0.5
     runner = CliRunner()
@@ -299,7 +287,7 @@ def test_selftest_scores_static_friction_on_its_identifiable_part(iiwa7):
 def test_library_effect_beside_an_out_of_library_disturbance(iiwa7):
     """A viscous friction the library has plus a disturbance periodic in time it lacks: viscous is named with its
     value, nothing else is, and the disturbance's joints stay unexplained."""
-    rec = _excitation(iiwa7, f"viscous(j3=2.0),{NOISE}", seed=12)
+    rec = excitation_recording(iiwa7, f"viscous(j3=2.0),{NOISE}", seed=12)
     vib = PeriodicDisturbance(amp=np.array([0.5, 0.7, 0.0, 0.4, 0.0, 0.0, 0.0]), freq_hz=5.9,
                               phase=np.linspace(0, 3, 7))
     rec = dataclasses.replace(rec, tau=np.asarray(rec.tau) + vib.signal(rec), effects=None)

@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from diagnosis_testlib import NOISE, excitation_recording
 
 from service.diagnosis.api import diagnose
 from service.diagnosis.ripple import (
@@ -19,19 +20,6 @@ from service.diagnosis.ripple import (
 )
 from service.recordings import Recording
 from service.robots import get_robot
-from service.sim.effects import parse_effects
-from service.sim.scenarios.moving import excitation
-
-NOISE = "noise(j1=0.006,j2=0.006,j3=0.004,j4=0.004,j5=0.004,j6=0.002,j7=0.002)"
-
-
-@pytest.fixture(scope="module")
-def iiwa7():
-    return get_robot("iiwa7")
-
-
-def _excitation(robot, spec: str, seed: int = 3, **kw) -> Recording:
-    return excitation(robot, 2, seed, parse_effects(spec, robot), rate_hz=250.0, **kw)
 
 
 def _with_torque(rec: Recording, extra_Nm: np.ndarray, robot) -> Recording:
@@ -100,7 +88,7 @@ def test_rate_check_drops_periods_the_sample_rate_does_not_resolve():
 
 
 def test_joint_side_ripple_recovered_with_its_period_and_amplitude(iiwa7):
-    rec = _excitation(iiwa7, NOISE, seed=21)
+    rec = excitation_recording(iiwa7, NOISE, seed=21)
     A, z, phi = 0.8, 6.0, 1.1  # N·m (0.7 % of j4's 110 N·m), cycles per joint revolution, rad
     rec = _with_torque(rec, _ripple(rec, 3, A, z, phi), iiwa7)
     report = diagnose(rec, iiwa7, seed=2)
@@ -121,7 +109,7 @@ def test_motor_side_ripple_at_the_stated_gear_ratio():
     currents. (Twice per motor turn, 202 cycles, is not offered on this motion: up to 2 rad/s it reaches 64 Hz, past
     half the Nyquist frequency of the 250 Hz recording.)"""
     ur5 = get_robot("ur5")
-    rec = _excitation(ur5, "noise(j1=0.02,j2=0.02,j3=0.02,j4=0.006,j5=0.006,j6=0.006)", seed=4)
+    rec = excitation_recording(ur5, "noise(j1=0.02,j2=0.02,j3=0.02,j4=0.006,j5=0.006,j6=0.006)", seed=4)
     gear = float(ur5.sensing.gear_ratio[1])
     A = 1.2  # N·m, 0.8 % of j2's 150 N·m
     rec = _with_torque(rec, _ripple(rec, 1, A, gear, 0.4), ur5)
@@ -135,7 +123,7 @@ def test_motor_side_ripple_at_the_stated_gear_ratio():
 
 def test_no_ripple_named_without_one(iiwa7):
     """Friction and a sensor gain name no gear ripple; they are named themselves."""
-    rec = _excitation(iiwa7, f"coulomb(j2=1.5),viscous(j5=1.0),sensor_gain(j4=1.03),{NOISE}", seed=22)
+    rec = excitation_recording(iiwa7, f"coulomb(j2=1.5),viscous(j5=1.0),sensor_gain(j4=1.03),{NOISE}", seed=22)
     report = diagnose(rec, iiwa7, seed=3)
     assert "gear_ripple" not in report.named
     assert {"coulomb", "viscous", "sensor_gain"} <= set(report.named)
@@ -147,7 +135,7 @@ def test_a_spring_is_not_named_a_ripple(iiwa7, monkeypatch):
     check a 5-cycle ripple of 9 N·m is named for it."""
     import service.diagnosis.ripple as ripple
 
-    rec = _excitation(iiwa7, f"coulomb(j2=1.5),{NOISE}", seed=22, velocity_fraction=0.15)
+    rec = excitation_recording(iiwa7, f"coulomb(j2=1.5),{NOISE}", seed=22, velocity_fraction=0.15)
     q = np.asarray(rec.q)
     assert np.ptp(q[:, 2]) < 2.5
     spring = np.zeros_like(q)

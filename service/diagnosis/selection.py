@@ -937,34 +937,8 @@ class Selector:
         """
         prep = self.prep
         for _ in range(2 * self.max_steps):
-            bad = None
-            for i, t in enumerate(terms):
-                c = t.cand
-                groups = link_groups(c)
-                if groups is not None:  # link by link: a link beyond its bounds is withdrawn, not the others
-                    for k in sorted({int(k) for k in groups[t.mask]}):
-                        on = t.mask & (groups == k)
-                        why = violation(c, t.theta[on], on, prep)
-                        if why is not None:
-                            bad = (i, k, on, why)
-                            break
-                    if bad is not None:
-                        break
-                    continue
-                if c.coef_joint is None:
-                    why = violation(c, t.theta[t.mask], t.mask, prep)
-                    if why is not None:
-                        bad = (i, None, t.mask.copy(), why)
-                        break
-                    continue
-                for j in sorted(t.joints()):
-                    on = t.mask & (c.coef_joint == j)
-                    why = violation(c, t.theta[on], on, prep)
-                    if why is not None:
-                        bad = (i, j, on, why)
-                        break
-                if bad is not None:
-                    break
+            bad = next(((i, key, on, why) for i, t in enumerate(terms) for key, on in _checked_units(t)
+                        if (why := violation(t.cand, t.theta[on], on, prep)) is not None), None)
             if bad is None:
                 return pred
             i, j, on, why = bad
@@ -1207,6 +1181,20 @@ class Selector:
             boot[t.cand.name], post[t.cand.name] = b, g
             k += m
         return boot, post
+
+
+def _checked_units(t: Term) -> list[tuple[int | None, np.ndarray]]:
+    """The parts of a term the physical check judges (and withdraws) one by one: (link or joint or None, mask).
+
+    A mass error link by link, a per-joint effect joint by joint, any other effect whole.
+    """
+    c = t.cand
+    groups = link_groups(c)
+    if groups is not None:
+        return [(k, t.mask & (groups == k)) for k in sorted({int(k) for k in groups[t.mask]})]
+    if c.coef_joint is None:
+        return [(None, t.mask.copy())]
+    return [(j, t.mask & (c.coef_joint == j)) for j in sorted(t.joints())]
 
 
 def _lag1(r: np.ndarray) -> np.ndarray:

@@ -9,11 +9,15 @@ per cent of the level.
 
 The check, per joint k with a named friction law (moving recordings): the final remainder r_k (channel unit) is
 regressed on nuisance columns N = [1, s, qd, s·|qd|] (what a mis-shaped constant law leaves; s the sign shape the
-friction fit chose) and on the level-change probes P = [s·τ, s·τ²], τ = (t - t_0)/T - 1/2 the normalised time, by
-least squares on the fitting blocks. On the held-out blocks, the share of the remainder the probes remove beyond
-the nuisance fit, and its significance over those blocks (per-block SSE differences, t statistic), decide: a
-share >= MIN_SHARE with t >= MIN_T means the level changes over the recording, and the joint is reported
-unexplained with the change of the level from the start to the end (in the channel unit).
+friction fit chose) and on level-change probes by least squares. The probes are either a slow drift,
+P = [s·τ, s·τ²] with τ = (t - t_0)/span - 1/2 the normalised time, or a first-order warm-up,
+P = [s·exp(-(t - t_0)/T)] with T = WARMUP_FRACTIONS x the span (a gearbox's lubricant warms with a thermal time
+constant). Each time block is judged by a fit on all the others (leave one block out; the probe set with the
+smallest SSE on the others is used): the share of the remainder's squared sum the probes remove beyond the
+nuisance fit, over all blocks, and the t statistic of the per-block improvements decide. A share >= MIN_SHARE with
+t >= MIN_T means the level changes over the recording, and the joint is reported unexplained with the change of the
+level from the first to the last sample (in the channel unit). Every block is judged, not only the held-out ones:
+a warm-up is over after the first few blocks, and the held-out blocks alone hold one or two of them.
 """
 
 from __future__ import annotations
@@ -29,6 +33,8 @@ from service.diagnosis.shape import sign_shape
 MIN_SHARE = 0.05
 #: Least t statistic of the per-block improvement on the held-out blocks.
 MIN_T = 3.0
+#: Warm-up time constants tried, as fractions of the recording's span.
+WARMUP_FRACTIONS = (0.1, 0.2, 0.4)
 
 
 def level_changes(prep: Prepared, residual: np.ndarray, shapes: dict[int, dict[str, Any]]) -> list[dict[str, Any]]:
@@ -40,33 +46,44 @@ def level_changes(prep: Prepared, residual: np.ndarray, shapes: dict[int, dict[s
     if span <= 0:
         return []
     tau = (t - t.min()) / span - 0.5
-    hold = np.asarray(prep.holdout, bool)
-    fit = ~hold
     blocks = np.asarray(prep.block)
     out = []
     for j, sh in shapes.items():
         qd = prep.qd[:, j]
         s = sign_shape(qd, sh["best_shape"], float(sh["best_transition"]))
         N = np.stack([np.ones_like(s), s, qd, s * np.abs(qd)], axis=1)
-        P = np.stack([s * tau, s * tau**2], axis=1)
-        X = np.concatenate([N, P], axis=1)
+        probes = [np.stack([s * tau, s * tau**2], axis=1)] + [
+            (s * np.exp(-(t - t.min()) / (k * span)))[:, None] for k in WARMUP_FRACTIONS]
         r = residual[:, j]
-        if fit.sum() <= X.shape[1] or hold.sum() <= X.shape[1]:
+        ids = np.unique(blocks)
+        if len(ids) < 4 or len(r) <= 4 * (N.shape[1] + 2):
             continue
-        beta_n = np.linalg.lstsq(N[fit], r[fit], rcond=None)[0]
-        beta_x = np.linalg.lstsq(X[fit], r[fit], rcond=None)[0]
-        e_n = (r - N @ beta_n)[hold] ** 2
-        e_x = (r - X @ beta_x)[hold] ** 2
-        sse_n = float(e_n.sum())
+        d, sse_n, sse_x = [], 0.0, 0.0
+        for b in ids:  # leave one block out: fit on the others, judge on it
+            on, off = blocks == b, blocks != b
+            e_n = (r - N @ np.linalg.lstsq(N[off], r[off], rcond=None)[0])[on] ** 2
+            e_x = min(((r - X @ np.linalg.lstsq(X[off], r[off], rcond=None)[0]) for X in
+                       (np.concatenate([N, P], axis=1) for P in probes)),
+                      key=lambda e: float(np.sum(e[off] ** 2)))[on] ** 2
+            d.append(float(e_n.sum() - e_x.sum()))
+            sse_n += float(e_n.sum())
+            sse_x += float(e_x.sum())
         if sse_n <= 0:
             continue
-        share = (sse_n - float(e_x.sum())) / sse_n
-        ids = np.unique(blocks[hold])
-        d = np.array([np.sum(e_n[blocks[hold] == b] - e_x[blocks[hold] == b]) for b in ids])
-        t_stat = float(d.mean() / (d.std(ddof=1) / np.sqrt(len(d)))) if len(d) > 2 and d.std(ddof=1) > 0 else 0.0
+        share = (sse_n - sse_x) / sse_n
+        dd = np.asarray(d)
+        t_stat = float(dd.mean() / (dd.std(ddof=1) / np.sqrt(len(dd)))) if dd.std(ddof=1) > 0 else 0.0
+        # The change reported: the probe set that fits all blocks best.
+        trials = []
+        for P in probes:
+            X = np.concatenate([N, P], axis=1)
+            beta = np.linalg.lstsq(X, r, rcond=None)[0]
+            trials.append((float(np.sum((r - X @ beta) ** 2)), X, beta, P.shape[1] == 2))
+        _, X, beta_x, drift = min(trials, key=lambda x: x[0])
         if share >= MIN_SHARE and t_stat >= MIN_T:
-            # the s-column's level c(tau) = ... + a tau + b tau²: c(1/2) - c(-1/2) = a (the tau² terms cancel)
-            a = beta_x[4]
+            # the s-column's level from the first to the last sample: drift c(tau) = ... + a tau + b tau², so
+            # c(1/2) - c(-1/2) = a; warm-up c(t) = ... + a exp(-(t - t_0)/T), so a (exp(-span/T) - 1)
+            a = float(beta_x[4]) if drift else float(beta_x[4] * (X[-1, 4] / s[-1] - 1.0) if s[-1] != 0 else np.nan)
             out.append({"joint": f"j{j + 1}", "index": int(j), "share": float(share), "t": t_stat,
                         "change": float(a), "unit": prep.unit[j]})
     return out

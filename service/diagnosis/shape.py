@@ -7,7 +7,9 @@ friction law (coulomb, viscous, stribeck; moving recordings), the named laws are
 squares for every shape of the family
 
     s(qd) = tanh(qd / v), (2 / pi) arctan(qd / v) or clip(qd / v, -1, 1), v in TRANSITIONS (rad/s or m/s),
-    Stribeck decay exp(-(|qd| / vs)^d), d in (1, 2) (Tustin's exponential, Gaussian), vs around the fitted one,
+    Stribeck decay exp(-(|qd| / vs)^d), d in (1, 2) (Tustin's exponential, Gaussian), vs profiled (a grid from a
+    quarter to four times the selection's vs, refined about each shape's own optimum: under another decay law the
+    best vs moves, and a fixed vs would bias the levels),
     and as structures: a viscous term the selection did not name, a Stribeck dip beside a named Coulomb level,
 
 on the fitting part of the recording, the target being what the named friction laws explain there plus what is
@@ -24,15 +26,20 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.special import erf
 
 from service.diagnosis.data import Prepared
 from service.sim.effects.friction import V_SMOOTH
 
 #: Sign-transition velocities tried (rad/s or m/s): from sharper than the twin's to a tenth of a typical speed.
 TRANSITIONS = (2.5e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1, 2e-1)
-SHAPES = ("tanh", "arctan", "ramp")
-#: Stribeck velocity multipliers tried about the fitted one, and the decay exponents.
-VS_FACTORS = (0.5, 0.7, 1.0, 1.4, 2.0)
+SHAPES = ("tanh", "arctan", "ramp", "erf")
+#: Stribeck velocity multipliers of the coarse grid about the selection's vs (geometric, ratio 1.41, 1.0 on it).
+VS_FACTORS = tuple(2.0 ** (k / 2) for k in range(-4, 5))
+#: The fine grids about a family's coarse optimum (ratios of v and of vs), and how often the fine grid may move.
+V_FINE = tuple(2.0 ** (k / 6) for k in range(-4, 5))
+VS_FINE = tuple(2.0 ** (k / 12) for k in range(-4, 5))
+FINE_MOVES = 3
 #: Stribeck velocities (rad/s or m/s) of a dip tried beside a named Coulomb level.
 DIP_VS = (0.01, 0.02, 0.05, 0.1, 0.2)
 DECAYS = (1.0, 2.0)
@@ -50,6 +57,8 @@ def sign_shape(qd: np.ndarray, shape: str, v: float) -> np.ndarray:
         return np.tanh(x)
     if shape == "arctan":
         return (2.0 / np.pi) * np.arctan(x)
+    if shape == "erf":
+        return erf(x)
     return np.clip(x, -1.0, 1.0)
 
 
@@ -66,14 +75,18 @@ class Fit:
     dip: tuple[float, float] | None = None  # (decay, vs) of a Stribeck dip beside a named Coulomb level
 
 
-def _fit(X: np.ndarray, y: np.ndarray, keys: list[str]) -> tuple[float, np.ndarray, np.ndarray]:
-    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
-    e = y - X @ coef
-    try:
-        cov_unit = np.linalg.inv(X.T @ X)
-    except np.linalg.LinAlgError:
-        cov_unit = np.full((len(keys), len(keys)), np.inf)
-    return float(e @ e), coef, np.sqrt(np.maximum(np.diag(cov_unit), 0.0))
+def _fit(X: np.ndarray, y: np.ndarray) -> tuple[float, np.ndarray, np.ndarray] | None:
+    """Least squares by one thin SVD: (SSE, coefficients, their standard errors per unit residual std).
+
+    None where the columns are dependent (a shape that makes two laws alike here).
+    """
+    U, sv, Vt = np.linalg.svd(X, full_matrices=False)
+    if sv[-1] <= sv[0] * max(X.shape) * np.finfo(float).eps:
+        return None
+    uy = U.T @ y
+    coef = Vt.T @ (uy / sv)
+    sse = max(float(y @ y - uy @ uy), 0.0)
+    return sse, coef, np.sqrt(((Vt / sv[:, None]) ** 2).sum(axis=0))
 
 
 def _lag1(e: np.ndarray) -> float:
@@ -120,26 +133,29 @@ def joint_shapes(prep: Prepared, terms: list[Any], residual: np.ndarray) -> dict
                 now += (fc + dfs * np.exp(-((np.abs(qd) / vs0) ** 2))) * s0
         y = (residual[rows, j] + now / f)[fit]
         q = qd[fit]
-        fits: list[Fit] = []
-        strib = [(d, vs0 * k) for d in DECAYS for k in VS_FACTORS] if vs0 is not None else [(2.0, 0.0)]
         # Structure too: a viscous term not named may still be there beside a shape change (left out, the levels
         # absorb it).
         # And a Coulomb level may be the sliding level of a Stribeck curve whose dip the selection did not name.
         structures = [(False, None)] + ([(True, None)] if "viscous" not in laws else [])
         if "coulomb" in laws and "stribeck" not in laws:
             structures += [(visc, (dd, vv)) for visc, _ in list(structures) for dd in DECAYS for vv in DIP_VS]
-        for shape, v, (d, vs), (add_visc, dip) in ((a, b, c, e) for a in SHAPES for b in TRANSITIONS
-                                                   for c in strib for e in structures):
+
+        def one(shape: str, v: float, d: float, vs: float, add_visc: bool, dip: tuple[float, float] | None,
+                q: np.ndarray = q, y: np.ndarray = y, laws: dict[str, Any] = laws, j: int = j,
+                f: float = f) -> Fit | None:
             X, keys = _design(q, laws, j, f, shape, v, d, vs, add_visc, dip)
-            if np.linalg.matrix_rank(X) < X.shape[1]:
-                continue
-            sse, coef, se_unit = _fit(X, y, keys)
+            solved = _fit(X, y)
+            if solved is None:
+                return None
+            sse, coef, se_unit = solved
             c = dict(zip(keys, coef.tolist(), strict=True))
             u = dict(zip(keys, se_unit.tolist(), strict=True))
-            if "stribeck" in laws:  # report the breakaway level fs = fc + dfs
+            if "stribeck" in laws:  # report the breakaway level fs = fc + dfs and the Stribeck velocity
                 c[f"stribeck.fs_j{j + 1}"] = c[f"stribeck.fc_j{j + 1}"] + c[f"stribeck.dfs_j{j + 1}"]
                 u[f"stribeck.fs_j{j + 1}"] = float(np.hypot(u[f"stribeck.fc_j{j + 1}"], u[f"stribeck.dfs_j{j + 1}"]))
-            fits.append(Fit(shape, v, d, vs, sse, c, u, add_visc, dip))
+            return Fit(shape, v, d, vs, sse, c, u, add_visc, dip)
+
+        fits = _search(one, vs0, structures)
         if not fits:
             continue
         best = min(fits, key=lambda x: x.sse)
@@ -154,9 +170,13 @@ def joint_shapes(prep: Prepared, terms: list[Any], residual: np.ndarray) -> dict
         # A fit with a structure term the selection did not name counts only where that term is itself
         # supported (it lowers the SSE by DELTA_CHI2 against the same shape without it): an extra column always
         # lowers the SSE a little, and would otherwise widen every interval by collinearity alone.
-        plain = {(x.shape, x.v, x.decay, x.vs): x.sse for x in fits if not x.extra_viscous and x.dip is None}
+        # Compared with the same sign shape and decay law at its own best width and vs (the profile).
+        plain: dict[tuple[str, float], float] = {}
+        for x in fits:
+            if not x.extra_viscous and x.dip is None:
+                plain[(x.shape, x.decay)] = min(plain.get((x.shape, x.decay), np.inf), x.sse)
         eligible = [x for x in fits if (not x.extra_viscous and x.dip is None)
-                    or plain.get((x.shape, x.v, x.decay, x.vs), np.inf) - x.sse > DELTA_CHI2 * var]
+                    or plain.get((x.shape, x.decay), np.inf) - x.sse > DELTA_CHI2 * var]
         if not eligible:
             continue
         best = min(eligible, key=lambda x: x.sse)
@@ -175,13 +195,53 @@ def joint_shapes(prep: Prepared, terms: list[Any], residual: np.ndarray) -> dict
             hi = max(max(x.coef[key] + Z95 * x.se[key] * scale, boot[id(x)].get(key, (0, -np.inf))[1])
                      for x in having)
             params[key] = {"lo": float(lo), "hi": float(hi), "best": float(best.coef[key])}
+        if vs0 is not None:  # the Stribeck velocity of the best decay law: its profile's accepted range
+            vss = [x.vs for x in accepted if x.decay == best.decay]
+            params[f"stribeck.vs_j{j + 1}"] = {"lo": float(min(vss)), "hi": float(max(vss)), "best": float(best.vs)}
         widths = sorted({x.v for x in accepted})
         out[j] = {"joint": f"j{j + 1}", "best_shape": best.shape, "best_transition": best.v,
                   "best_decay": best.decay if vs0 is not None else None,
+                  "best_vs": best.vs if vs0 is not None else None,
                   "accepted_shapes": sorted({x.shape for x in accepted}),
                   "accepted_transitions": [min(widths), max(widths)], "twin_shape_accepted": bool(twin),
                   "delta_chi2_twin": _twin_delta(fits, vs0, best, sigma2 * inflate), "params": params}
     return out
+
+
+def _search(fit_at: Any, vs0: float | None, structures: list[tuple[bool, tuple[float, float] | None]]) -> list[Fit]:
+    """Every fit tried at one joint: the coarse grid, then a fine grid about each family's own optimum.
+
+    fit_at(shape, v, decay, vs, add_visc, dip) -> Fit or None. The coarse grid is SHAPES x TRANSITIONS x (DECAYS x
+    VS_FACTORS x vs0, where a Stribeck law is named) x structures. A family (shape, decay, structure) then gets a
+    fine grid about its best coarse point, V_FINE x v and VS_FINE x vs, moved while its best lies on the fine
+    grid's edge (at most FINE_MOVES times): the truth's width or Stribeck velocity rarely sits on a coarse point,
+    and the levels follow both. Every fit is returned, so that the accepted set (within DELTA_CHI2 of the best)
+    spans the profile in v and vs and the levels' intervals follow it.
+    """
+    decays = DECAYS if vs0 is not None else (2.0,)
+    vss = [vs0 * k for k in VS_FACTORS] if vs0 is not None else [0.0]
+    fits: list[Fit] = []
+    for shape in SHAPES:
+        for d in decays:
+            for add_visc, dip in structures:
+                group = [x for x in (fit_at(shape, v, d, vs, add_visc, dip) for v in TRANSITIONS for vs in vss)
+                         if x is not None]
+                seen = {(x.v, x.vs) for x in group}
+                for _ in range(FINE_MOVES):
+                    if not group:
+                        break
+                    c = min(group, key=lambda x: x.sse)
+                    grid = [(c.v * a, c.vs * b) for a in V_FINE for b in (VS_FINE if vs0 is not None else (1.0,))]
+                    new = [fit_at(shape, v, d, vs, add_visc, dip) for v, vs in grid if (v, vs) not in seen]
+                    seen.update(grid)
+                    group += [x for x in new if x is not None]
+                    best = min(group, key=lambda x: x.sse)
+                    on_edge = best.v in (c.v * V_FINE[0], c.v * V_FINE[-1]) or (
+                        vs0 is not None and best.vs in (c.vs * VS_FINE[0], c.vs * VS_FINE[-1]))
+                    if not on_edge:
+                        break
+                fits += group
+    return fits
 
 
 def _design(q: np.ndarray, laws: dict[str, Any], j: int, f: float, shape: str, v: float, d: float, vs: float,
@@ -290,4 +350,6 @@ def widen(named_effects: list[dict[str, Any]], shapes: dict[int, dict[str, Any]]
                 p["note"] = (f"95 % interval over the friction shapes the data cannot tell apart "
                              f"({', '.join(sh['accepted_shapes'])}, transition {sh['accepted_transitions'][0]:g}-"
                              f"{sh['accepted_transitions'][1]:g}); best {sh['best_shape']}(qd / "
-                             f"{sh['best_transition']:g})")
+                             f"{sh['best_transition']:g})" + (
+                                 "" if sh["best_decay"] is None else
+                                 f", Stribeck decay exp(-(|qd| / {sh['best_vs']:.3g})^{sh['best_decay']:g})"))

@@ -33,18 +33,22 @@ from service.sim.effects.friction import V_SMOOTH
 
 #: Sign-transition velocities tried (rad/s or m/s): from sharper than the twin's to a tenth of a typical speed.
 TRANSITIONS = (2.5e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1, 2e-1)
-SHAPES = ("tanh", "arctan", "ramp", "erf")
+SHAPES = ("tanh", "arctan", "ramp", "erf", "tanh~0.5", "tanh~1")
+#: Gauss-Hermite nodes of the noise-smoothed tanh.
+HERMITE_NODES = 10
 #: Stribeck velocity multipliers of the coarse grid about the selection's vs (geometric, ratio 1.41, 1.0 on it).
 VS_FACTORS = tuple(2.0 ** (k / 2) for k in range(-4, 5))
 #: The fine grids about a family's coarse optimum (ratios of v and of vs), and how often the fine grid may move.
 V_FINE = tuple(2.0 ** (k / 6) for k in range(-4, 5))
 VS_FINE = tuple(2.0 ** (k / 12) for k in range(-4, 5))
 FINE_MOVES = 3
-#: Stribeck velocities (rad/s or m/s) of a dip tried beside a named Coulomb level.
-DIP_VS = (0.01, 0.02, 0.05, 0.1, 0.2)
+#: Centre (rad/s or m/s) of the Stribeck-velocity grid of a dip tried beside a named Coulomb level.
+DIP_VS = 0.05
 DECAYS = (1.0, 2.0)
 #: Shapes within this chi² of the best are kept (two standard errors on one shape parameter).
 DELTA_CHI2 = 4.0
+#: A shape is also accepted where its paired t over the time blocks, against the best, is below this.
+T_BLOCK = 2.0
 #: Block-bootstrap draws per accepted shape (`_block_bootstrap`).
 BOOTSTRAP_DRAWS = 200
 Z95 = 1.959964
@@ -59,6 +63,11 @@ def sign_shape(qd: np.ndarray, shape: str, v: float) -> np.ndarray:
         return (2.0 / np.pi) * np.arctan(x)
     if shape == "erf":
         return erf(x)
+    if shape.startswith("tanh~"):  # tanh(qd / v) seen through Gaussian velocity noise of std rho v
+        rho = float(shape[5:])
+        nodes, weights = np.polynomial.hermite.hermgauss(HERMITE_NODES)
+        return sum(w * np.tanh(x + np.sqrt(2.0) * rho * z)
+                   for z, w in zip(nodes, weights, strict=True)) / np.sqrt(np.pi)
     return np.clip(x, -1.0, 1.0)
 
 
@@ -73,6 +82,7 @@ class Fit:
     se: dict[str, float]  # per unit residual std
     extra_viscous: bool = False  # a viscous term the selection did not name, added here
     dip: tuple[float, float] | None = None  # (decay, vs) of a Stribeck dip beside a named Coulomb level
+    block_sse: np.ndarray | None = None  # [blocks] the SSE per time block of the fitting part
 
 
 def _fit(X: np.ndarray, y: np.ndarray) -> tuple[float, np.ndarray, np.ndarray] | None:
@@ -87,6 +97,17 @@ def _fit(X: np.ndarray, y: np.ndarray) -> tuple[float, np.ndarray, np.ndarray] |
     coef = Vt.T @ (uy / sv)
     sse = max(float(y @ y - uy @ uy), 0.0)
     return sse, coef, np.sqrt(((Vt / sv[:, None]) ** 2).sum(axis=0))
+
+
+def _block_t(x: Fit, best: Fit) -> float:
+    """Paired t statistic of the per-block SSE excess of fit x over the best fit (inf where it cannot be told)."""
+    if x.block_sse is None or best.block_sse is None or len(x.block_sse) < 4:
+        return float("inf")
+    d = x.block_sse - best.block_sse
+    sd = float(d.std(ddof=1))
+    if sd <= 0:
+        return 0.0 if float(d.mean()) <= 0 else float("inf")
+    return float(d.mean() / (sd / np.sqrt(len(d))))
 
 
 def _lag1(e: np.ndarray) -> float:
@@ -133,29 +154,39 @@ def joint_shapes(prep: Prepared, terms: list[Any], residual: np.ndarray) -> dict
                 now += (fc + dfs * np.exp(-((np.abs(qd) / vs0) ** 2))) * s0
         y = (residual[rows, j] + now / f)[fit]
         q = qd[fit]
+        _, block_of = np.unique(prep.block[rows][fit], return_inverse=True)
+        n_blocks = int(block_of.max()) + 1
         # Structure too: a viscous term not named may still be there beside a shape change (left out, the levels
         # absorb it).
         # And a Coulomb level may be the sliding level of a Stribeck curve whose dip the selection did not name.
-        structures = [(False, None)] + ([(True, None)] if "viscous" not in laws else [])
+        structures = [(False, False)] + ([(True, False)] if "viscous" not in laws else [])
         if "coulomb" in laws and "stribeck" not in laws:
-            structures += [(visc, (dd, vv)) for visc, _ in list(structures) for dd in DECAYS for vv in DIP_VS]
+            structures += [(visc, True) for visc, _ in list(structures)]
 
-        def one(shape: str, v: float, d: float, vs: float, add_visc: bool, dip: tuple[float, float] | None,
+        def one(shape: str, v: float, d: float, vs: float, add_visc: bool, with_dip: bool,
                 q: np.ndarray = q, y: np.ndarray = y, laws: dict[str, Any] = laws, j: int = j,
-                f: float = f) -> Fit | None:
+                f: float = f, block_of: np.ndarray = block_of, n_blocks: int = n_blocks) -> Fit | None:
+            # Without a named Stribeck law, (d, vs) are the dip's; the fit's own decay and vs stay unset (2, 0).
+            dip = (d, vs) if with_dip else None
+            if "stribeck" not in laws:
+                d, vs = 2.0, 0.0
             X, keys = _design(q, laws, j, f, shape, v, d, vs, add_visc, dip)
             solved = _fit(X, y)
             if solved is None:
                 return None
             sse, coef, se_unit = solved
+            e = y - X @ coef
+            block_sse = np.bincount(block_of, weights=e * e, minlength=n_blocks)
             c = dict(zip(keys, coef.tolist(), strict=True))
             u = dict(zip(keys, se_unit.tolist(), strict=True))
             if "stribeck" in laws:  # report the breakaway level fs = fc + dfs and the Stribeck velocity
                 c[f"stribeck.fs_j{j + 1}"] = c[f"stribeck.fc_j{j + 1}"] + c[f"stribeck.dfs_j{j + 1}"]
                 u[f"stribeck.fs_j{j + 1}"] = float(np.hypot(u[f"stribeck.fc_j{j + 1}"], u[f"stribeck.dfs_j{j + 1}"]))
-            return Fit(shape, v, d, vs, sse, c, u, add_visc, dip)
+            return Fit(shape, v, d, vs, sse, c, u, add_visc, dip, block_sse)
 
-        fits = _search(one, vs0, structures)
+        # Friction levels are not negative: a shape that needs a negative level or dip (fs < fc) is not physical.
+        fits = [x for x in _search(one, vs0, structures)
+                if all(v >= 0 for key, v in x.coef.items() if not key.startswith("stribeck.fs_"))]
         if not fits:
             continue
         best = min(fits, key=lambda x: x.sse)
@@ -181,18 +212,25 @@ def joint_shapes(prep: Prepared, terms: list[Any], residual: np.ndarray) -> dict
             continue
         best = min(eligible, key=lambda x: x.sse)
         limit = best.sse + DELTA_CHI2 * var
-        accepted = [x for x in eligible if x.sse <= limit]
+        # Accepted: within DELTA_CHI2 of the best, or not worse than it block by block (a paired t over the time
+        # blocks below T_BLOCK). Where neither law is the truth's, the SSE difference between two shapes grows
+        # with the recording's length although the data prefer neither in one stretch of motion over the next.
+        accepted = [x for x in eligible if x.sse <= limit or _block_t(x, best) < T_BLOCK]
         twin = [x for x in accepted if _is_twin(x, vs0)]
         scale = np.sqrt(sigma2 * inflate)
-        boot = {id(x): _block_bootstrap(_design(q, laws, j, f, x.shape, x.v, x.decay, x.vs, x.extra_viscous,
-                                                x.dip), y, prep.block[rows][fit], prep.seed + j)
-                for x in accepted}
+        # The block bootstrap of the best fit and of the fits at each parameter's extremes over the accepted set.
+        ends = {id(best): best}
+        for key in best.coef:
+            having = [x for x in accepted if key in x.coef]
+            ends |= {id(x): x for x in (min(having, key=lambda x: x.coef[key]), max(having, key=lambda x: x.coef[key]))}
+        boot = {i: _block_bootstrap(_design(q, laws, j, f, x.shape, x.v, x.decay, x.vs, x.extra_viscous, x.dip), y,
+                                    prep.block[rows][fit], prep.seed + j) for i, x in ends.items()}
         params: dict[str, dict[str, float]] = {}
         for key in best.coef:
             having = [x for x in accepted if key in x.coef]
-            lo = min(min(x.coef[key] - Z95 * x.se[key] * scale, boot[id(x)].get(key, (np.inf, 0))[0])
+            lo = min(min(x.coef[key] - Z95 * x.se[key] * scale, boot.get(id(x), {}).get(key, (np.inf, 0))[0])
                      for x in having)
-            hi = max(max(x.coef[key] + Z95 * x.se[key] * scale, boot[id(x)].get(key, (0, -np.inf))[1])
+            hi = max(max(x.coef[key] + Z95 * x.se[key] * scale, boot.get(id(x), {}).get(key, (0, -np.inf))[1])
                      for x in having)
             params[key] = {"lo": float(lo), "hi": float(hi), "best": float(best.coef[key])}
         if vs0 is not None:  # the Stribeck velocity of the best decay law: its profile's accepted range
@@ -208,39 +246,47 @@ def joint_shapes(prep: Prepared, terms: list[Any], residual: np.ndarray) -> dict
     return out
 
 
-def _search(fit_at: Any, vs0: float | None, structures: list[tuple[bool, tuple[float, float] | None]]) -> list[Fit]:
+def _search(fit_at: Any, vs0: float | None, structures: list[tuple[bool, bool]]) -> list[Fit]:
     """Every fit tried at one joint: the coarse grid, then a fine grid about each family's own optimum.
 
-    fit_at(shape, v, decay, vs, add_visc, dip) -> Fit or None. The coarse grid is SHAPES x TRANSITIONS x (DECAYS x
-    VS_FACTORS x vs0, where a Stribeck law is named) x structures. A family (shape, decay, structure) then gets a
-    fine grid about its best coarse point, V_FINE x v and VS_FINE x vs, moved while its best lies on the fine
-    grid's edge (at most FINE_MOVES times): the truth's width or Stribeck velocity rarely sits on a coarse point,
-    and the levels follow both. Every fit is returned, so that the accepted set (within DELTA_CHI2 of the best)
-    spans the profile in v and vs and the levels' intervals follow it.
+    fit_at(shape, v, decay, vs, add_visc, with_dip) -> Fit or None; (decay, vs) are the named Stribeck law's or, for
+    a dip beside a named Coulomb level, the dip's. The coarse grid is SHAPES x TRANSITIONS x (DECAYS x VS_FACTORS x
+    vs0 where a Stribeck law or a dip is fitted; DIP_VS stands for vs0 beside a Coulomb level) x structures. A family
+    (shape, decay, structure) then gets a fine grid about its best coarse point, V_FINE x v and VS_FINE x vs, moved
+    while its best lies on the fine grid's edge (at most FINE_MOVES times): the truth's width or Stribeck velocity
+    rarely sits on a coarse point, and the levels follow both. Every fit is returned, so that the accepted set
+    (within DELTA_CHI2 of the best) spans the profile in v and vs and the levels' intervals follow it.
     """
-    decays = DECAYS if vs0 is not None else (2.0,)
-    vss = [vs0 * k for k in VS_FACTORS] if vs0 is not None else [0.0]
     fits: list[Fit] = []
-    for shape in SHAPES:
-        for d in decays:
-            for add_visc, dip in structures:
-                group = [x for x in (fit_at(shape, v, d, vs, add_visc, dip) for v in TRANSITIONS for vs in vss)
-                         if x is not None]
-                seen = {(x.v, x.vs) for x in group}
+    for add_visc, with_dip in structures:
+        profiled = vs0 is not None or with_dip
+        centre = vs0 if vs0 is not None else DIP_VS
+        decays = DECAYS if profiled else (2.0,)
+        vss = [centre * k for k in VS_FACTORS] if profiled else [0.0]
+        for shape in SHAPES:
+            for d in decays:
+                group: dict[tuple[float, float], Fit] = {}
+                for v, vs in ((v, vs) for v in TRANSITIONS for vs in vss):
+                    x = fit_at(shape, v, d, vs, add_visc, with_dip)
+                    if x is not None:
+                        group[(v, vs)] = x
+                tried = set(group)
                 for _ in range(FINE_MOVES):
                     if not group:
                         break
-                    c = min(group, key=lambda x: x.sse)
-                    grid = [(c.v * a, c.vs * b) for a in V_FINE for b in (VS_FINE if vs0 is not None else (1.0,))]
-                    new = [fit_at(shape, v, d, vs, add_visc, dip) for v, vs in grid if (v, vs) not in seen]
-                    seen.update(grid)
-                    group += [x for x in new if x is not None]
-                    best = min(group, key=lambda x: x.sse)
-                    on_edge = best.v in (c.v * V_FINE[0], c.v * V_FINE[-1]) or (
-                        vs0 is not None and best.vs in (c.vs * VS_FINE[0], c.vs * VS_FINE[-1]))
-                    if not on_edge:
+                    cv, cvs = min(group, key=lambda key: group[key].sse)
+                    grid = [(cv * a, cvs * b) for a in V_FINE for b in (VS_FINE if profiled else (1.0,))]
+                    for v, vs in grid:
+                        if (v, vs) not in tried:
+                            x = fit_at(shape, v, d, vs, add_visc, with_dip)
+                            if x is not None:
+                                group[(v, vs)] = x
+                    tried.update(grid)
+                    bv, bvs = min(group, key=lambda key: group[key].sse)
+                    if bv not in (cv * V_FINE[0], cv * V_FINE[-1]) and (
+                            not profiled or bvs not in (cvs * VS_FINE[0], cvs * VS_FINE[-1])):
                         break
-                fits += group
+                fits += group.values()
     return fits
 
 

@@ -663,6 +663,10 @@ class Selector:
     def finish(self, terms: list[Term], pred: np.ndarray, ranking: list[Score], steps: list[dict[str, Any]],
                dropped: list[dict[str, Any]]) -> Selection:
         prep = self.prep
+        if terms:
+            # Refitted with weights from the final remainder: weights from a remainder that still held an effect
+            # are smaller, so the same ridge prior shrank the coefficients further than their noise says.
+            pred = self.refine(terms, weights_for((prep.measured - pred)[prep.rows], self.fit_rows, self.floor))
         pred = self._polish(terms, pred)
         r = prep.measured - pred
         w = weights_for(r[prep.rows], self.fit_rows, self.floor)

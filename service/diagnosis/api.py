@@ -25,6 +25,7 @@ from service.diagnosis.data import DiagnosisError, Prepared, prepare
 from service.diagnosis.fit import Grams
 from service.diagnosis.levelchange import level_changes
 from service.diagnosis.plausible import offset_accuracy
+from service.diagnosis.ripple import period_alternatives
 from service.diagnosis.selection import MIN_GAIN, MIN_T, Selection, Selector, Term, Twin
 from service.diagnosis.shape import joint_shapes, widen
 from service.diagnosis.shrink import WrenchCheck, residual_rms, sensing_gain
@@ -164,6 +165,7 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
     progress("report: shrink, wrench check, intervals", 0.9)
     named_effects = [_describe(t, sel, prep) for t in sel.terms]
     _flag_large_offsets(named_effects, prep)
+    _flag_unresolved_periods(named_effects, sel, prep)
     shapes = joint_shapes(prep, sel.terms, sel.residual)
     widen(named_effects, shapes)
     after = sel.residual
@@ -244,6 +246,25 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
     arrays = _plot_arrays(prep, after) | {"holdout": prep.holdout, "nominal": prep.nominal,
                                           "prediction": sel.prediction}
     return DiagnosisReport(data, arrays, list(sel.terms))
+
+
+def _flag_unresolved_periods(named: list[dict[str, Any]], sel: Selection, prep: Prepared) -> None:
+    """A ripple whose period other periods fit as well: its period, amplitude and phase are not identified."""
+    term = next((t for t in sel.terms if t.cand.name == "gear_ripple"), None)
+    effect = next((e for e in named if e["name"] == "gear_ripple"), None)
+    if term is None or effect is None:
+        return
+    for k, alts in period_alternatives(prep, term, sel.residual).items():
+        zs = ", ".join(f"{a['cycles_per_rev']:g}" for a in alts)
+        for p in effect["params"]:
+            if not p["key"].endswith(f"_j{k + 1}"):
+                continue
+            p["identified"] = False
+            p["note"] = (f"the period is not resolved over this motion: {zs} cycles per revolution (with an "
+                         "offset) fit what the ripple explains as well")
+            if p["key"].startswith("amplitude_j"):
+                amps = [a["amplitude"] for a in alts]
+                p["ci95"] = [float(min([p["ci95"][0], *amps])), float(max([p["ci95"][1], *amps]))]
 
 
 def _flag_large_offsets(named: list[dict[str, Any]], prep: Prepared) -> None:

@@ -14,7 +14,8 @@ P = [s·τ, s·τ²] with τ = (t - t_0)/span - 1/2 the normalised time, or a fi
 P = [s·exp(-(t - t_0)/T)] with T = WARMUP_FRACTIONS x the span (a gearbox's lubricant warms with a thermal time
 constant). Each time block is judged by a fit on all the others (leave one block out; the probe set with the
 smallest SSE on the others is used): the share of the remainder's squared sum the probes remove beyond the
-nuisance fit, over all blocks, and the t statistic of the per-block improvements decide. A share >= MIN_SHARE with
+nuisance fit, over all blocks, and the significance of the per-block improvements (the larger of the paired t
+statistic and Wilcoxon's signed-rank z) decide. A share >= MIN_SHARE with
 t >= MIN_T means the level changes over the recording, and the joint is reported unexplained with the change of the
 level from the first to the last sample (in the channel unit). Every block is judged, not only the held-out ones:
 a warm-up is over after the first few blocks, and the held-out blocks alone hold one or two of them.
@@ -27,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from service.diagnosis.data import Prepared
+from service.diagnosis.selection import _wilcoxon_z
 from service.diagnosis.shape import sign_shape
 
 #: Least share of the held-out remainder's squared sum the level-change probes must remove beyond the nuisance fit.
@@ -72,7 +74,10 @@ def level_changes(prep: Prepared, residual: np.ndarray, shapes: dict[int, dict[s
             continue
         share = (sse_n - sse_x) / sse_n
         dd = np.asarray(d)
-        t_stat = float(dd.mean() / (dd.std(ddof=1) / np.sqrt(len(dd)))) if dd.std(ddof=1) > 0 else 0.0
+        # The larger of the paired t and Wilcoxon's signed-rank z: a warm-up's gain sits in the first blocks
+        # only, and its size varies from one to the next, which widens the t statistic's standard error.
+        t_stat = max(float(dd.mean() / (dd.std(ddof=1) / np.sqrt(len(dd)))) if dd.std(ddof=1) > 0 else 0.0,
+                     _wilcoxon_z(dd))
         # The change reported: the probe set that fits all blocks best.
         trials = []
         for P in probes:

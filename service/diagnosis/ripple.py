@@ -257,3 +257,57 @@ def gear_ripple(ctx: Context, pool: Pool, eff: np.ndarray) -> Candidate | None:
     return Candidate("gear_ripple", labels, np.concatenate([RIPPLE_SCALE * eff, RIPPLE_SCALE * eff]), columns,
                      lambda c, g: None, params, grid=("joint", grid), grid_label="", direct=direct, spec=spec,
                      notes=notes)
+
+
+def period_alternatives(prep: Any, term: Any, residual: np.ndarray) -> dict[int, list[dict[str, float]]]:
+    """Per joint (0-based) with a named ripple: the other offered periods that fit what it explains as well.
+
+    What the ripple explains at joint k plus what remains, on the fitting blocks, is refitted with
+    [sin(z q_k), cos(z q_k), 1] for the named z and for every other period of the joint's grid that the sample rate
+    resolves, offered or not (the constant: over a short travel a ripple of one period looks like one of another
+    plus an offset, which another effect may have taken). A period whose SSE is within DELTA_CHI2 (residual
+    variance inflated for its lag-1 correlation) of the named one's, or whose paired t over the time blocks is
+    below T_BLOCK, fits as well: the period is not resolved, and neither are the amplitude and the phase.
+    Returns, per joint with such periods, each one's z and fitted amplitude (N·m).
+    """
+    from service.diagnosis.shape import DELTA_CHI2, T_BLOCK, _lag1, paired_block_t
+
+    n = prep.dof
+    grid, real = cycle_grid(prep.robot.sensing.gear_ratio, n)
+    rows = prep.rows
+    fit = ~np.asarray(prep.holdout, bool)[rows]
+    rate = sample_rate(prep.t)
+    theta = np.where(term.mask, term.theta, 0.0)
+    named = _snap(term.gridvals, grid)
+    pred = term.cand.direct(theta, term.gridvals)
+    _, block_of = np.unique(np.asarray(prep.block)[rows][fit], return_inverse=True)
+    factor = np.asarray(prep.factor, float)
+    out: dict[int, list[dict[str, float]]] = {}
+    for k in range(n):
+        if theta[k] == 0.0 and theta[n + k] == 0.0:
+            continue
+        q = prep.q[rows, k][fit]
+        y = (residual[rows, k] + pred[rows, k])[fit]
+
+        def refit(z: float, q: np.ndarray = q, y: np.ndarray = y, k: int = k) -> tuple[float, np.ndarray, float]:
+            X = np.stack([np.sin(z * q), np.cos(z * q), np.ones_like(q)], axis=1) / factor[k]
+            c = np.linalg.lstsq(X, y, rcond=None)[0]
+            e = y - X @ c
+            return float(e @ e), np.bincount(block_of, weights=e * e), float(np.hypot(c[0], c[1]))
+
+        sse0, blocks0, _ = refit(float(named[k]))
+        X0 = np.stack([np.sin(named[k] * q), np.cos(named[k] * q), np.ones_like(q)], axis=1)
+        rho = _lag1(y - X0 @ np.linalg.lstsq(X0, y, rcond=None)[0])
+        var = sse0 / max(len(y) - 3, 1) * (1.0 + rho) / max(1.0 - rho, 1e-3)
+        alts = []
+        for z in grid[k][real[k]]:
+            if z == named[k]:
+                continue
+            if not rate_ok(float(z), prep.qd[:, k], rate):
+                continue
+            sse, blocks, amp = refit(float(z))
+            if sse <= sse0 + DELTA_CHI2 * var or paired_block_t(blocks - blocks0) < T_BLOCK:
+                alts.append({"cycles_per_rev": float(z), "amplitude": amp})
+        if alts:
+            out[k] = alts
+    return out

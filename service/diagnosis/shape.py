@@ -101,9 +101,15 @@ def _fit(X: np.ndarray, y: np.ndarray) -> tuple[float, np.ndarray, np.ndarray] |
 
 def _block_t(x: Fit, best: Fit) -> float:
     """Paired t statistic of the per-block SSE excess of fit x over the best fit (inf where it cannot be told)."""
-    if x.block_sse is None or best.block_sse is None or len(x.block_sse) < 4:
+    if x.block_sse is None or best.block_sse is None:
         return float("inf")
-    d = x.block_sse - best.block_sse
+    return paired_block_t(x.block_sse - best.block_sse)
+
+
+def paired_block_t(d: np.ndarray) -> float:
+    """t statistic of the mean of per-block SSE excesses d [blocks] (inf with fewer than 4 blocks)."""
+    if len(d) < 4:
+        return float("inf")
     sd = float(d.std(ddof=1))
     if sd <= 0:
         return 0.0 if float(d.mean()) <= 0 else float("inf")

@@ -32,6 +32,18 @@ def test_a_falling_friction_level_is_found_with_its_change():
     assert abs(c["change"] - (-0.3)) < 0.02
 
 
+def test_a_warm_up_over_the_first_minutes_is_found_though_few_held_out_blocks_see_it():
+    prep = _prep(seed=3)
+    s = np.tanh(prep.qd[:, 0] / 1e-3)
+    # Coulomb level 1.0 -> 0.3 N·m with a time constant of 8 % of the recording: over after its first fifth
+    level = 0.3 + 0.7 * np.exp(-(prep.t - prep.t.min()) / (0.08 * np.ptp(prep.t)))
+    noise = np.random.default_rng(4).normal(0, 0.05, len(s))
+    residual = (s * (level - level.mean()) + noise)[:, None]
+    (c,) = level_changes(prep, residual, SHAPES)
+    assert c["t"] >= 3 and c["share"] >= 0.05
+    assert -0.8 < c["change"] < -0.6  # the level's fall from the first to the last sample, about -0.7 N·m
+
+
 def test_noise_and_a_mis_shaped_constant_law_show_no_level_change():
     prep = _prep(seed=2)
     qd = prep.qd[:, 0]

@@ -6,18 +6,25 @@ levels fitted with the twin's shape are biased by more than their noise interval
 friction law (coulomb, viscous, stribeck; moving recordings), the named laws are refitted at that joint by least
 squares for every shape of the family
 
-    s(qd) = tanh(qd / v), (2 / pi) arctan(qd / v) or clip(qd / v, -1, 1), v in TRANSITIONS (rad/s or m/s),
+    s(qd) = tanh(qd / v), (2 / pi) arctan(qd / v), clip(qd / v, -1, 1), erf(qd / v) (the sign seen through
+    Gaussian velocity noise) or tanh(qd / v) seen through Gaussian velocity noise of std 0.5 v or v ("tanh~0.5",
+    "tanh~1": a logged velocity is noisy, the friction acts on the true one), v profiled (TRANSITIONS, then a fine
+    grid about each shape's own optimum, `_search`),
     Stribeck decay exp(-(|qd| / vs)^d), d in (1, 2) (Tustin's exponential, Gaussian), vs profiled (a grid from a
-    quarter to four times the selection's vs, refined about each shape's own optimum: under another decay law the
-    best vs moves, and a fixed vs would bias the levels),
-    and as structures: a viscous term the selection did not name, a Stribeck dip beside a named Coulomb level,
+    quarter to four times the selection's vs, then a fine grid: under another decay law the best vs moves, and a
+    fixed vs would bias the levels),
+    and as structures: a viscous term the selection did not name, a Stribeck dip beside a named Coulomb level
+    (its vs profiled in the same way),
 
 on the fitting part of the recording, the target being what the named friction laws explain there plus what is
-left. Shapes whose weighted SSE is within DELTA_CHI2 (chi² with the residual's own variance, inflated for its
-lag-1 correlation) of the best are equally supported by the data: each parameter's 95 % interval becomes the union
-of its intervals under those shapes (model-shape uncertainty beside the noise), and where the twin's own shape is
-not among them the reported value is the best shape's. The best shape and the accepted transition widths are
-reported as fitted parameters.
+left. Fits that need a negative level or dip are not physical and are left out. Shapes whose weighted SSE is
+within DELTA_CHI2 (chi² with the residual's own variance, inflated for its lag-1 correlation) of the best, or that
+are no worse than the best block by block (paired t over the time blocks below T_BLOCK: where no shape of the
+family is the truth's, the SSE differences grow with the recording's length though no stretch of motion prefers
+one), are equally supported by the data: each parameter's 95 % interval becomes the union of its intervals under
+those shapes (model-shape uncertainty beside the noise, from the fit's covariance and a block bootstrap), and where
+the twin's own shape is not among them the reported value is the best shape's. The best shape, its Stribeck
+velocity and the accepted transition widths are reported as fitted parameters.
 """
 
 from __future__ import annotations

@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from service.diagnosis.blocks import significance
 from service.diagnosis.data import Prepared
-from service.diagnosis.selection import _wilcoxon_z
 from service.diagnosis.shape import sign_shape
 
 #: Least share of the held-out remainder's squared sum the level-change probes must remove beyond the nuisance fit.
@@ -74,10 +74,8 @@ def level_changes(prep: Prepared, residual: np.ndarray, shapes: dict[int, dict[s
             continue
         share = (sse_n - sse_x) / sse_n
         dd = np.asarray(d)
-        # The larger of the paired t and Wilcoxon's signed-rank z: a warm-up's gain sits in the first blocks
-        # only, and its size varies from one to the next, which widens the t statistic's standard error.
-        t_stat = max(float(dd.mean() / (dd.std(ddof=1) / np.sqrt(len(dd)))) if dd.std(ddof=1) > 0 else 0.0,
-                     _wilcoxon_z(dd))
+        # Wilcoxon's z beside the t: a warm-up's gain sits in the first blocks only.
+        t_stat = significance(dd)
         # The change reported: the probe set that fits all blocks best.
         trials = []
         for P in probes:

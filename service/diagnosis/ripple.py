@@ -266,11 +266,12 @@ def period_alternatives(prep: Any, term: Any, residual: np.ndarray) -> dict[int,
     [sin(z q_k), cos(z q_k), 1] for the named z and for every other period of the joint's grid that the sample rate
     resolves, offered or not (the constant: over a short travel a ripple of one period looks like one of another
     plus an offset, which another effect may have taken). A period whose SSE is within DELTA_CHI2 (residual
-    variance inflated for its lag-1 correlation) of the named one's, or whose paired t over the time blocks is
-    below T_BLOCK, fits as well: the period is not resolved, and neither are the amplitude and the phase.
-    Returns, per joint with such periods, each one's z and fitted amplitude (N·m).
+    variance inflated for its lag-1 correlation) of the named one's, or whose excess over it is not significant
+    block by block (`blocks`, below T_BLOCK), fits as well: the period is not resolved, and neither are the
+    amplitude and the phase. Returns, per joint with such periods, each one's z and fitted amplitude (N·m).
     """
-    from service.diagnosis.shape import DELTA_CHI2, T_BLOCK, _lag1, paired_block_t
+    from service.diagnosis.blocks import significance
+    from service.diagnosis.shape import DELTA_CHI2, T_BLOCK, _lag1
 
     n = prep.dof
     grid, real = cycle_grid(prep.robot.sensing.gear_ratio, n)
@@ -306,7 +307,7 @@ def period_alternatives(prep: Any, term: Any, residual: np.ndarray) -> dict[int,
             if not rate_ok(float(z), prep.qd[:, k], rate):
                 continue
             sse, blocks, amp = refit(float(z))
-            if sse <= sse0 + DELTA_CHI2 * var or paired_block_t(blocks - blocks0) < T_BLOCK:
+            if sse <= sse0 + DELTA_CHI2 * var or significance(blocks - blocks0) < T_BLOCK:
                 alts.append({"cycles_per_rev": float(z), "amplitude": amp})
         if alts:
             out[k] = alts

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from service.diagnosis.blocks import significance
 from service.diagnosis.candidates import IDENTIFIABLE_FRACTION, PRIOR_WIDTH, Candidate
 from service.diagnosis.data import DiagnosisError, Prepared, time_derivative, twin_robot
 from service.diagnosis.fit import CVResult, Grams, bootstrap, ridge, solve
@@ -197,34 +198,12 @@ def weights_for(r: np.ndarray, fit_rows: np.ndarray, floor: np.ndarray) -> np.nd
 
 
 def _stats(base: np.ndarray, new: np.ndarray, denom: float) -> tuple[float, float]:
-    """(share of `denom` explained, significance) of the per-block SSE reduction base -> new.
-
-    Significance: the larger of the paired t statistic over blocks and the z score of Wilcoxon's signed-rank
-    statistic, which stays large when the gain is real but concentrated in some blocks (a joint that is loaded or
-    fast only part of the time) while the t statistic's standard error grows with the spread.
-    """
+    """(share of `denom` explained, significance) of the per-block SSE reduction base -> new (`blocks`)."""
     ok = np.isfinite(base) & np.isfinite(new)
     d = base[ok] - new[ok]
     if denom <= 0 or len(d) < 2:
         return 0.0, 0.0
-    se = float(d.std(ddof=1) / np.sqrt(len(d)))
-    mean = float(d.mean())
-    t = mean / se if se > 0 else (np.inf if mean > 0 else 0.0)
-    return float(d.sum() / denom), max(float(t), _wilcoxon_z(d))
-
-
-def _wilcoxon_z(d: np.ndarray) -> float:
-    d = d[d != 0]
-    m = len(d)
-    if m < 2:
-        return 0.0
-    ranks = np.empty(m)
-    order = np.argsort(np.abs(d), kind="stable")
-    ranks[order] = np.arange(1, m + 1)
-    w = float(ranks[d > 0].sum())
-    mu = m * (m + 1) / 4.0
-    sd = np.sqrt(m * (m + 1) * (2 * m + 1) / 24.0)
-    return (w - mu) / sd
+    return float(d.sum() / denom), significance(d)
 
 
 class Selector:

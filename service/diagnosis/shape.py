@@ -19,7 +19,7 @@ squares for every shape of the family
 on the fitting part of the recording, the target being what the named friction laws explain there plus what is
 left. Fits that need a negative level or dip are not physical and are left out. Shapes whose weighted SSE is
 within DELTA_CHI2 (chi² with the residual's own variance, inflated for its lag-1 correlation) of the best, or that
-are no worse than the best block by block (paired t over the time blocks below T_BLOCK: where no shape of the
+are no worse than the best block by block (significance over the time blocks below T_BLOCK: where no shape of the
 family is the truth's, the SSE differences grow with the recording's length though no stretch of motion prefers
 one), are equally supported by the data: each parameter's 95 % interval becomes the union of its intervals under
 those shapes (model-shape uncertainty beside the noise, from the fit's covariance and a block bootstrap), and where
@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 from scipy.special import erf
 
+from service.diagnosis.blocks import significance
 from service.diagnosis.data import Prepared
 from service.sim.effects.friction import V_SMOOTH
 
@@ -54,7 +55,7 @@ DIP_VS = 0.05
 DECAYS = (1.0, 2.0)
 #: Shapes within this chi² of the best are kept (two standard errors on one shape parameter).
 DELTA_CHI2 = 4.0
-#: A shape is also accepted where its paired t over the time blocks, against the best, is below this.
+#: A shape is also accepted where its excess over the best is not significant block by block (`blocks`): below this.
 T_BLOCK = 2.0
 #: Block-bootstrap draws per accepted shape (`_block_bootstrap`).
 BOOTSTRAP_DRAWS = 200
@@ -107,20 +108,10 @@ def _fit(X: np.ndarray, y: np.ndarray) -> tuple[float, np.ndarray, np.ndarray] |
 
 
 def _block_t(x: Fit, best: Fit) -> float:
-    """Paired t statistic of the per-block SSE excess of fit x over the best fit (inf where it cannot be told)."""
+    """Significance (`blocks`) of the per-block SSE excess of fit x over the best fit (inf where it cannot be told)."""
     if x.block_sse is None or best.block_sse is None:
         return float("inf")
-    return paired_block_t(x.block_sse - best.block_sse)
-
-
-def paired_block_t(d: np.ndarray) -> float:
-    """t statistic of the mean of per-block SSE excesses d [blocks] (inf with fewer than 4 blocks)."""
-    if len(d) < 4:
-        return float("inf")
-    sd = float(d.std(ddof=1))
-    if sd <= 0:
-        return 0.0 if float(d.mean()) <= 0 else float("inf")
-    return float(d.mean() / (sd / np.sqrt(len(d))))
+    return significance(x.block_sse - best.block_sse) if len(x.block_sse) >= 4 else float("inf")
 
 
 def _lag1(e: np.ndarray) -> float:
@@ -225,9 +216,9 @@ def joint_shapes(prep: Prepared, terms: list[Any], residual: np.ndarray) -> dict
             continue
         best = min(eligible, key=lambda x: x.sse)
         limit = best.sse + DELTA_CHI2 * var
-        # Accepted: within DELTA_CHI2 of the best, or not worse than it block by block (a paired t over the time
-        # blocks below T_BLOCK). Where neither law is the truth's, the SSE difference between two shapes grows
-        # with the recording's length although the data prefer neither in one stretch of motion over the next.
+        # Accepted: within DELTA_CHI2 of the best, or not worse than it block by block (its excess not significant
+        # over the time blocks, below T_BLOCK). Where neither law is the truth's, the SSE difference between two
+        # shapes grows with the recording's length although no stretch of motion prefers either.
         accepted = [x for x in eligible if x.sse <= limit or _block_t(x, best) < T_BLOCK]
         twin = [x for x in accepted if _is_twin(x, vs0)]
         scale = np.sqrt(sigma2 * inflate)

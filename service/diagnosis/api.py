@@ -551,6 +551,10 @@ def _verdict(prep: Prepared, shrink: dict[str, Any], bd_after: dict[str, Any],
              level: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     before = np.asarray(shrink["before_rms"])
     after = np.asarray(shrink["after_rms"])
+    if not named:
+        # Nothing fitted: the gap is its own remainder on every row, and the held-out part alone would leave out
+        # most of the evidence (a sensor nonlinearity shows where the torque is large, perhaps in fitting blocks).
+        before = after = np.sqrt(np.mean(np.asarray(prep.residual) ** 2, axis=0))
     scale = np.maximum(np.sqrt(np.mean(prep.measured**2, axis=0)), 1e-300)
     noise = None if prep.noise is None else np.asarray(prep.noise)
     tiny = before <= 1e-9 * scale
@@ -579,7 +583,8 @@ def _verdict(prep: Prepared, shrink: dict[str, Any], bd_after: dict[str, Any],
         joints = ", ".join(f"j{j + 1}" for j in flagged)
         frac = float(np.sum(np.maximum(excess[flagged], 0)) / max(np.sum(before[flagged] ** 2), 1e-300))
         text = (f"no candidate of the effect library explains what remains on {joints} "
-                f"({100 * frac:.0f} % of their held-out squared gap"
+                f"({100 * frac:.0f} % of their squared gap " + ("on the held-out blocks" if named else
+                                                                 "over the whole recording (nothing fitted)")
                 + (", above the sensor floor" if noise is not None else "") + ")")
         if level:
             text += "; the friction level changes over the recording at " + ", ".join(

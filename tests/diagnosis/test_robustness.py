@@ -139,3 +139,14 @@ def test_noise_floor_of_a_quantised_channel_with_friction_reversals():
     assert estimate_noise(noise, rows)[0] == pytest.approx(expected, rel=0.25)
     assert estimate_noise(noise + steps, rows)[0] == pytest.approx(expected, rel=0.25)
     assert estimate_noise(steps, rows)[0] == 0.0
+
+
+def test_a_gap_above_the_floor_with_nothing_named_is_unexplained_not_no_gap():
+    """A cubic torque-sensor nonlinearity on iiwa7 j3 (outside the library), 2.6x the floor over the recording."""
+    from service.sim.independent.cases import make_case
+
+    case = make_case("iiwa7", 6, 6)
+    assert [e["recipe"] for e in case.effects] == ["sensor_cubic"]
+    report = diagnose(case.recording, get_robot("iiwa7"), seed=6)
+    assert report.verdict == "unexplained" and "j3" in report.data["verdict"]["joints"]
+    assert "whole recording" in report.data["verdict"]["text"]

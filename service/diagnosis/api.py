@@ -181,6 +181,7 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
     settling = _settling(prep, sel.terms)
     level = level_changes(prep, after, shapes)
     verdict = _verdict(prep, shrink, bd_after, named_effects, settling, level)
+    _say_structure(verdict, sel.dropped)
     other_shape = [sh for sh in shapes.values() if not sh["twin_shape_accepted"] and sh["joint"] in verdict["joints"]]
     if other_shape:
         verdict["text"] += ". At " + ", ".join(
@@ -609,6 +610,24 @@ def _verdict(prep: Prepared, shrink: dict[str, Any], bd_after: dict[str, Any],
     return {"status": status, "text": text, "joints": [f"j{j + 1}" for j in flagged],
             "friction_level_changes": [{k: v for k, v in c.items() if k != "index"} for c in level],
             "settling_joints": [f"j{j + 1}" for j in np.flatnonzero(settled)], "where": where}
+
+
+def _say_structure(verdict: dict[str, Any], dropped: list[dict[str, Any]]) -> None:
+    """The verdict says where the structure test of the remainder withdrew names, and what that means."""
+    hit: dict[str, float] = {}
+    for d in dropped:
+        if "structure_explained" in d:
+            for j in d.get("joints", []):
+                if j in verdict["joints"]:
+                    hit[j] = max(hit.get(j, 0.0), float(d["structure_explained"]))
+    if not hit:
+        return
+    joints = sorted(hit, key=lambda j: int(j[1:]))
+    verdict["text"] += (
+        ". At " + ", ".join(f"{j} ({100 * hit[j]:.0f} %)" for j in joints) + " what remains depends on the joint "
+        "angles, the joint's own reading squared or cubed, or the neighbours' readings (the share in brackets): a "
+        "spring, a cable, cross-talk or a nonlinear sensor, none of which the library models; the offsets, gains or "
+        "mass errors that would take a projection of it there are not named (see selection.dropped)")
 
 
 def _recording_info(prep: Prepared) -> dict[str, Any]:

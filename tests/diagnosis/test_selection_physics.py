@@ -63,6 +63,9 @@ def test_non_linear_reading_is_not_named_a_gain(iiwa7, kind):
     assert report.verdict == "unexplained" and where in report.data["verdict"]["joints"]
     why = [d for d in report.data["selection"]["dropped"] if "not noise" in d["why"]]
     assert why and all(d["joints"] == [where] and d["structure_explained"] > 0.5 for d in why)
+    # and the verdict says so at that joint, with the share
+    assert f"At {where} (" in report.data["verdict"]["text"] and "none of which the library models" in \
+        report.data["verdict"]["text"]
 
 
 def test_true_sensor_gain_passes_the_structure_test(iiwa7):

@@ -35,6 +35,8 @@ from service.robots.robot import Robot
 #: A coefficient is part of the named effect when it is both significant and practically non-zero.
 SIGNIFICANCE = 3.0
 PRACTICAL_FRACTION = 0.02
+#: The library's friction laws (a level that changes over the recording is checked where one is named).
+FRICTION_LAWS = frozenset({"coulomb", "viscous", "stribeck", "load_friction", "backlash", "dahl"})
 #: Unexplained: some joint's held-out remainder is this many times its noise floor and holds this fraction of its
 #: initial gap.
 UNEXPLAINED_NOISE_FACTOR = 1.5
@@ -179,7 +181,7 @@ def _diagnose(real: Recording, robot: Robot | str, sim: Recording | None, bundle
     t0 = lap("shrink", t0)
     progress("report", 0.97)
     settling = _settling(prep, sel.terms)
-    level = level_changes(prep, after, shapes)
+    level = level_changes(prep, after, shapes, _friction_joints(sel.terms))
     verdict = _verdict(prep, shrink, bd_after, named_effects, settling, level)
     _say_structure(verdict, sel.dropped)
     other_shape = [sh for sh in shapes.values() if not sh["twin_shape_accepted"] and sh["joint"] in verdict["joints"]]
@@ -610,6 +612,15 @@ def _verdict(prep: Prepared, shrink: dict[str, Any], bd_after: dict[str, Any],
     return {"status": status, "text": text, "joints": [f"j{j + 1}" for j in flagged],
             "friction_level_changes": [{k: v for k, v in c.items() if k != "index"} for c in level],
             "settling_joints": [f"j{j + 1}" for j in np.flatnonzero(settled)], "where": where}
+
+
+def _friction_joints(terms: list[Term]) -> set[int]:
+    """Joints (0-based) where a named friction law of any kind has an active coefficient."""
+    out: set[int] = set()
+    for t in terms:
+        if t.cand.name in FRICTION_LAWS and t.cand.coef_joint is not None:
+            out.update(int(j) for j in np.asarray(t.cand.coef_joint)[t.mask & (t.theta != 0)] if j >= 0)
+    return out
 
 
 def _say_structure(verdict: dict[str, Any], dropped: list[dict[str, Any]]) -> None:

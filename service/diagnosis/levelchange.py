@@ -7,18 +7,18 @@ level fitted to such a recording is the level's average: the name (friction at t
 remains, s(qd_k)·(c(t) - c̄), is systematic, and below the remainder's noise-floor test when the change is a few
 per cent of the level.
 
-The check, per joint k with a named friction law (moving recordings): the final remainder r_k (channel unit) is
-regressed on nuisance columns N = [1, s, qd, s·|qd|] (what a mis-shaped constant law leaves; s the sign shape the
-friction fit chose) and on level-change probes by least squares. The probes are either a slow drift,
-P = [s·τ, s·τ²] with τ = (t - t_0)/span - 1/2 the normalised time, or a first-order warm-up,
-P = [s·exp(-(t - t_0)/T)] with T = WARMUP_FRACTIONS x the span (a gearbox's lubricant warms with a thermal time
+The check, per joint k with a named friction law of any kind (moving recordings): the final remainder r_k (channel
+unit) is regressed on nuisance columns N = [1, s, qd, s·|qd|] (what a mis-shaped constant law leaves; s the sign
+shape the friction fit chose, or the twin's) and on level-change probes by least squares. The probes are either a
+slow drift, P = [s·τ, s·τ²] with τ = (t - t_0)/span - 1/2 the normalised time, or a first-order warm-up, P =
+[s·exp(-(t - t_0)/T)] with T = WARMUP_FRACTIONS x the span (a gearbox's lubricant warms with a thermal time
 constant). Each time block is judged by a fit on all the others (leave one block out; the probe set with the
-smallest SSE on the others is used): the share of the remainder's squared sum the probes remove beyond the
-nuisance fit, over all blocks, and the significance of the per-block improvements (the larger of the paired t
-statistic and Wilcoxon's signed-rank z) decide. A share >= MIN_SHARE with
-t >= MIN_T means the level changes over the recording, and the joint is reported unexplained with the change of the
-level from the first to the last sample (in the channel unit). Every block is judged, not only the held-out ones:
-a warm-up is over after the first few blocks, and the held-out blocks alone hold one or two of them.
+smallest SSE on the others is used): the share of the remainder's squared sum the probes remove beyond the nuisance
+fit, over all blocks, and the significance of the per-block improvements (the larger of the paired t statistic and
+Wilcoxon's signed-rank z) decide. A share >= MIN_SHARE with t >= MIN_T means the level changes over the recording,
+and the joint is reported unexplained with the change of the level from the first to the last sample (in the channel
+unit). Every block is judged, not only the held-out ones: a warm-up is over after the first few blocks, and the
+held-out blocks alone hold one or two of them.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ import numpy as np
 from service.diagnosis.blocks import significance
 from service.diagnosis.data import Prepared
 from service.diagnosis.shape import sign_shape
+from service.sim.effects.friction import V_SMOOTH
 
 #: Least share of the held-out remainder's squared sum the level-change probes must remove beyond the nuisance fit.
 MIN_SHARE = 0.05
@@ -39,8 +40,15 @@ MIN_T = 3.0
 WARMUP_FRACTIONS = (0.1, 0.2, 0.4)
 
 
-def level_changes(prep: Prepared, residual: np.ndarray, shapes: dict[int, dict[str, Any]]) -> list[dict[str, Any]]:
-    """Joints (0-based) whose named friction level changes over the recording: one dict per joint that fails."""
+def level_changes(prep: Prepared, residual: np.ndarray, shapes: dict[int, dict[str, Any]],
+                  friction_joints: set[int] | frozenset[int] = frozenset()) -> list[dict[str, Any]]:
+    """Joints (0-based) whose named friction level changes over the recording: one dict per joint that fails.
+
+    The joints checked: those with a friction shape (`shape.joint_shapes`, whose best sign shape is used) and the
+    other `friction_joints` (a load-dependent friction or backlash named there), with the twin's sign shape.
+    """
+    shapes = dict(shapes) | {j: {"best_shape": "tanh", "best_transition": V_SMOOTH}
+                             for j in friction_joints if j not in shapes}
     if prep.static or not shapes:
         return []
     t = np.asarray(prep.t, float)

@@ -44,6 +44,17 @@ def test_a_warm_up_over_the_first_minutes_is_found_though_few_held_out_blocks_se
     assert -0.8 < c["change"] < -0.6  # the level's fall from the first to the last sample, about -0.7 N·m
 
 
+def test_a_joint_with_another_friction_law_is_checked_with_the_twins_sign():
+    # a load-dependent friction or backlash named there: no friction shape was fitted, the joint is still checked
+    prep = _prep(seed=5)
+    s = np.tanh(prep.qd[:, 0] / 1e-3)
+    tau = (prep.t - prep.t.min()) / np.ptp(prep.t) - 0.5
+    residual = (s * (-0.3 * tau) + np.random.default_rng(6).normal(0, 0.05, len(s)))[:, None]
+    assert level_changes(prep, residual, {}) == []
+    (c,) = level_changes(prep, residual, {}, friction_joints={0})
+    assert c["joint"] == "j1" and abs(c["change"] - (-0.3)) < 0.02
+
+
 def test_noise_and_a_mis_shaped_constant_law_show_no_level_change():
     prep = _prep(seed=2)
     qd = prep.qd[:, 0]

@@ -587,7 +587,7 @@ def _verdict(prep: Prepared, shrink: dict[str, Any], bd_after: dict[str, Any],
         frac = float(np.sum(np.maximum(excess[flagged], 0)) / max(np.sum(before[flagged] ** 2), 1e-300))
         text = (f"no candidate of the effect library explains what remains on {joints} "
                 f"({100 * frac:.0f} % of their squared gap " + ("on the held-out blocks" if named else
-                                                                 "over the whole recording (nothing fitted)")
+                                                                 "over the whole recording, where nothing is fitted")
                 + (", above the sensor floor" if noise is not None else "") + ")")
         if level:
             text += "; the friction level changes over the recording at " + ", ".join(

@@ -256,7 +256,7 @@ def _flag_unresolved_periods(named: list[dict[str, Any]], sel: Selection, prep: 
     for k, alts in period_alternatives(prep, term, sel.residual).items():
         zs = ", ".join(f"{a['cycles_per_rev']:g}" for a in alts)
         for p in effect["params"]:
-            if not p["key"].endswith(f"_j{k + 1}"):
+            if p["key"].rsplit("_j", 1)[-1] != str(k + 1):
                 continue
             p["identified"] = False
             p["note"] = (f"the period is not resolved over this motion: {zs} cycles per revolution (with an "

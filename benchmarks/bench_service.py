@@ -22,7 +22,6 @@ import asyncio
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -36,16 +35,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from bench_streaming import free_port, wait_ready  # noqa: E402
+
 RATE = 1000.0
 
 
 # --- helpers ------------------------------------------------------------------------------------------------------
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def proc_cpu(pid: int) -> float:
     """utime + stime of a process, s."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -454,18 +449,8 @@ def run_suite(args: argparse.Namespace, registry: Path, version: str | None) -> 
     url = f"http://127.0.0.1:{port}"
     results: dict[str, Any] = {}
     try:
-        import httpx
 
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                if httpx.get(f"{url}/readyz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline or server.poll() is not None:
-                raise RuntimeError("server did not become ready")
-            time.sleep(0.2)
+        wait_ready(f"{url}/readyz", server, timeout_s=60)
         print(f"[{version}] http ...", flush=True)
         c0 = proc_cpu(server.pid)
         h = client("http", url, args.robot, version, n=args.http_n)

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -27,12 +26,9 @@ import httpx
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from benchmarks.bench_streaming import free_port, wait_ready  # noqa: E402
 
 
 def rss_mib(pid: int) -> float:
@@ -46,20 +42,6 @@ def rss_mib(pid: int) -> float:
     except OSError:  # the process ended meanwhile
         return total
     return total + sum(rss_mib(int(c)) for c in children)
-
-
-def wait_ready(url: str, server: subprocess.Popen, timeout_s: float = 300.0) -> None:
-    """Until the server subprocess answers /readyz 200 (polled: it is another process), or fail."""
-    t_start = time.monotonic()
-    while True:
-        try:
-            if httpx.get(f"{url}/readyz", timeout=5).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        if server.poll() is not None or time.monotonic() - t_start > timeout_s:
-            raise SystemExit("the server did not become ready")
-        time.sleep(0.2)
 
 
 def batch_body(dof: int, target_bytes: int) -> bytes:
@@ -119,7 +101,7 @@ def main() -> int:
                               cwd=ROOT, env=env)
     url = f"http://127.0.0.1:{port}"
     try:
-        wait_ready(url, server)
+        wait_ready(f"{url}/readyz", server)
         info = httpx.get(f"{url}/v1/robots", timeout=10).json()
         dof = next(r["dof"] for r in info["robots"] if r["id"] == args.robot)
         q = [0.3, 0.6, -0.4, -1.2, 0.5, 0.8, 0.1][:dof] + [0.1] * max(0, dof - 7)

@@ -45,9 +45,10 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def wait_ready(url: str, proc: subprocess.Popen[bytes]) -> None:
+def wait_ready(url: str, proc: subprocess.Popen[bytes], timeout_s: float = 300.0) -> None:
+    """Until `url` (a server subprocess's /readyz) answers 200, polled since it is another process; or fail."""
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 300:
+    while time.monotonic() - t0 < timeout_s:
         if proc.poll() is not None:
             raise SystemExit(f"the process {proc.args} ended")
         try:

@@ -29,7 +29,8 @@ import httpx
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_stall import free_port, rss_mib, wait_ready  # noqa: E402
+from bench_stall import rss_mib  # noqa: E402
+from bench_streaming import free_port, wait_ready  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TOKEN = "bench-upload-token"
@@ -62,7 +63,7 @@ def main() -> int:
                               cwd=ROOT, env=env)
     url = f"http://127.0.0.1:{port}"
     try:
-        wait_ready(url, server)
+        wait_ready(f"{url}/readyz", server)
         rss_idle = rss_mib(server.pid)
         peak = [rss_idle]
         health_ms: list[float] = []

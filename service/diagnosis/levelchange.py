@@ -62,8 +62,12 @@ def level_changes(prep: Prepared, residual: np.ndarray, shapes: dict[int, dict[s
         qd = prep.qd[:, j]
         s = sign_shape(qd, sh["best_shape"], float(sh["best_transition"]))
         N = np.stack([np.ones_like(s), s, qd, s * np.abs(qd)], axis=1)
-        probes = [np.stack([s * tau, s * tau**2], axis=1)] + [
-            (s * np.exp(-(t - t.min()) / (k * span)))[:, None] for k in WARMUP_FRACTIONS]
+        # (probe columns, level change from the first to the last sample per unit of the first probe coefficient):
+        # drift c(tau) = ... + a tau + b tau² changes by a; warm-up a exp(-(t - t_0)/T) by a (exp(-span/T) - 1)
+        probe_sets = [(np.stack([s * tau, s * tau**2], axis=1), 1.0)] + [
+            ((s * np.exp(-(t - t.min()) / (k * span)))[:, None], float(np.exp(-1.0 / k) - 1.0))
+            for k in WARMUP_FRACTIONS]
+        designs = [np.concatenate([N, P], axis=1) for P, _ in probe_sets]
         r = residual[:, j]
         ids = np.unique(blocks)
         if len(ids) < 4 or len(r) <= 4 * (N.shape[1] + 2):
@@ -72,8 +76,7 @@ def level_changes(prep: Prepared, residual: np.ndarray, shapes: dict[int, dict[s
         for b in ids:  # leave one block out: fit on the others, judge on it
             on, off = blocks == b, blocks != b
             e_n = (r - N @ np.linalg.lstsq(N[off], r[off], rcond=None)[0])[on] ** 2
-            e_x = min(((r - X @ np.linalg.lstsq(X[off], r[off], rcond=None)[0]) for X in
-                       (np.concatenate([N, P], axis=1) for P in probes)),
+            e_x = min(((r - X @ np.linalg.lstsq(X[off], r[off], rcond=None)[0]) for X in designs),
                       key=lambda e: float(np.sum(e[off] ** 2)))[on] ** 2
             d.append(float(e_n.sum() - e_x.sum()))
             sse_n += float(e_n.sum())
@@ -86,15 +89,11 @@ def level_changes(prep: Prepared, residual: np.ndarray, shapes: dict[int, dict[s
         t_stat = significance(dd)
         # The change reported: the probe set that fits all blocks best.
         trials = []
-        for P in probes:
-            X = np.concatenate([N, P], axis=1)
+        for X, (_, per_unit) in zip(designs, probe_sets, strict=True):
             beta = np.linalg.lstsq(X, r, rcond=None)[0]
-            trials.append((float(np.sum((r - X @ beta) ** 2)), X, beta, P.shape[1] == 2))
-        _, X, beta_x, drift = min(trials, key=lambda x: x[0])
+            trials.append((float(np.sum((r - X @ beta) ** 2)), float(beta[N.shape[1]]) * per_unit))
+        change = min(trials, key=lambda x: x[0])[1]
         if share >= MIN_SHARE and t_stat >= MIN_T:
-            # the s-column's level from the first to the last sample: drift c(tau) = ... + a tau + b tau², so
-            # c(1/2) - c(-1/2) = a; warm-up c(t) = ... + a exp(-(t - t_0)/T), so a (exp(-span/T) - 1)
-            a = float(beta_x[4]) if drift else float(beta_x[4] * (X[-1, 4] / s[-1] - 1.0) if s[-1] != 0 else np.nan)
-            out.append({"joint": f"j{j + 1}", "index": int(j), "share": float(share), "t": t_stat,
-                        "change": float(a), "unit": prep.unit[j]})
+            out.append({"joint": f"j{j + 1}", "index": int(j), "share": float(share), "t": float(t_stat),
+                        "change": change, "unit": prep.unit[j]})
     return out

@@ -290,15 +290,15 @@ def period_alternatives(prep: Any, term: Any, residual: np.ndarray) -> dict[int,
         q = prep.q[rows, k][fit]
         y = (residual[rows, k] + pred[rows, k])[fit]
 
-        def refit(z: float, q: np.ndarray = q, y: np.ndarray = y, k: int = k) -> tuple[float, np.ndarray, float]:
+        def refit(z: float, q: np.ndarray = q, y: np.ndarray = y, k: int = k) -> tuple[np.ndarray, float]:
+            """(residual, amplitude N·m) of y fitted by a sin(z q) + b cos(z q) + c."""
             X = np.stack([np.sin(z * q), np.cos(z * q), np.ones_like(q)], axis=1) / factor[k]
             c = np.linalg.lstsq(X, y, rcond=None)[0]
-            e = y - X @ c
-            return float(e @ e), np.bincount(block_of, weights=e * e), float(np.hypot(c[0], c[1]))
+            return y - X @ c, float(np.hypot(c[0], c[1]))
 
-        sse0, blocks0, _ = refit(float(named[k]))
-        X0 = np.stack([np.sin(named[k] * q), np.cos(named[k] * q), np.ones_like(q)], axis=1)
-        rho = _lag1(y - X0 @ np.linalg.lstsq(X0, y, rcond=None)[0])
+        e0, _ = refit(float(named[k]))
+        sse0, blocks0 = float(e0 @ e0), np.bincount(block_of, weights=e0 * e0)
+        rho = _lag1(e0)
         var = sse0 / max(len(y) - 3, 1) * (1.0 + rho) / max(1.0 - rho, 1e-3)
         alts = []
         for z in grid[k][real[k]]:
@@ -306,8 +306,9 @@ def period_alternatives(prep: Any, term: Any, residual: np.ndarray) -> dict[int,
                 continue
             if not rate_ok(float(z), prep.qd[:, k], rate):
                 continue
-            sse, blocks, amp = refit(float(z))
-            if sse <= sse0 + DELTA_CHI2 * var or significance(blocks - blocks0) < T_BLOCK:
+            e, amp = refit(float(z))
+            if (float(e @ e) <= sse0 + DELTA_CHI2 * var
+                    or significance(np.bincount(block_of, weights=e * e) - blocks0) < T_BLOCK):
                 alts.append({"cycles_per_rev": float(z), "amplitude": amp})
         if alts:
             out[k] = alts
